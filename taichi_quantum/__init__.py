@@ -1,0 +1,16 @@
+"""taichi_quantum: a particle physics engine in Taichi kernels.
+
+    import taichi_quantum as tq
+    tq.init(arch="cpu", precision="f64")
+    world = tq.World(capacity=1000, dim=2, integrator="rk4")
+
+Importing this package never initialises Taichi; call :func:`init` first.
+"""
+from .forces import Drag, FixedMagnetism, FixedSpring, ForceGenerator, Magnetism, Spring
+from .integrators import INTEGRATORS
+from .runtime import init
+from .stability import STABILITY_LIMIT, amplification
+from .world import SimulationDiverged, World
+
+__all__ = ["init", "World", "INTEGRATORS", "Drag", "Spring", "FixedSpring", "Magnetism", "FixedMagnetism",
+           "ForceGenerator", "SimulationDiverged", "amplification", "STABILITY_LIMIT"]

@@ -1,0 +1,79 @@
+"""Argument checks shared by the public API.
+
+Every check runs on the Python side before any kernel is launched and raises ``TypeError`` (wrong
+kind of value) or ``ValueError`` (right kind, outside the allowed range) naming the parameter, so a
+rejected call never changes a world.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def real_array(value, name: str, shape: tuple) -> np.ndarray:
+    """A finite float64 array of exactly ``shape`` (``-1`` entries match any length)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"{name} must be an array of real numbers ({err})") from None
+    if arr.ndim != len(shape) or any(want not in (-1, got) for want, got in zip(shape, arr.shape)):
+        want = "(" + ", ".join("N" if s == -1 else str(s) for s in shape) + ")"
+        raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite (no NaN or inf)")
+    return arr
+
+
+def vector(value, name: str, dim: int) -> np.ndarray:
+    """A finite vector of length ``dim``."""
+    return real_array(value, name, (dim,))
+
+
+def scalar(value, name: str, low: float | None = None, high: float | None = None,
+           low_open: bool = False) -> float:
+    """A finite real number in ``[low, high]`` (``(low, high]`` when ``low_open``)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    if low is not None and (value < low or (low_open and value == low)):
+        bracket = "(" if low_open else "["
+        raise ValueError(f"{name} must be in {bracket}{low}, {high if high is not None else 'inf'}], got {value}")
+    if high is not None and value > high:
+        raise ValueError(f"{name} must be in [{low}, {high}], got {value}")
+    return value
+
+
+def per_item(value, name: str, n: int, low: float = 0.0) -> np.ndarray:
+    """A scalar broadcast to ``n`` items, or one value per item; every value finite and >= ``low``."""
+    if np.isscalar(value) or (isinstance(value, np.ndarray) and value.ndim == 0):
+        scalar(value.item() if isinstance(value, np.ndarray) else value, name, low)
+        return np.full(n, float(value))
+    arr = real_array(value, name, (n,))
+    if np.any(arr < low):
+        raise ValueError(f"{name} must be >= {low} everywhere, got min {arr.min()}")
+    return arr
+
+
+def ids(value, name: str = "ids", unique: bool = True) -> np.ndarray:
+    """A 1-D int64 array of particle ids (range checked against a world in :func:`ids_in_world`)."""
+    arr = np.asarray(value)
+    if arr.ndim == 0:
+        arr = arr.reshape(1)
+    if arr.size and not np.issubdtype(arr.dtype, np.integer):
+        raise TypeError(f"{name} must be integers, got dtype {arr.dtype}")
+    if arr.ndim != 1:
+        raise ValueError(f"{name} must be 1-D, got shape {arr.shape}")
+    arr = arr.astype(np.int64)
+    if unique and len(np.unique(arr)) != len(arr):
+        raise ValueError(f"{name} must not repeat a particle")
+    return arr
+
+
+def ids_in_world(arr: np.ndarray, name: str, count: int) -> None:
+    """Every id must name an existing particle, ``0 <= id < count``."""
+    if arr.size and (arr.min() < 0 or arr.max() >= count):
+        bad = arr[(arr < 0) | (arr >= count)][0]
+        raise ValueError(f"{name} contains unknown particle id {bad}: valid ids are 0..{count - 1}")

@@ -1,0 +1,73 @@
+"""Taichi runtime set-up: the backend, the floating-point precision and the thread count.
+
+Nothing here runs at import time; ``init`` must be called before a :class:`~taichi_quantum.World`
+is created. Calling ``init`` again resets Taichi: every world made before becomes unusable
+(its methods raise ``RuntimeError``), because Taichi frees all fields on re-initialisation.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import taichi as ti
+
+ARCHS = ("cpu", "cuda", "vulkan", "metal", "opengl", "gpu")
+PRECISIONS = ("f32", "f64")
+
+
+@dataclass
+class _Runtime:
+    initialised: bool = False
+    generation: int = 0  # bumped by every init(); worlds remember the one they were made in
+    arch: str = ""
+    precision: str = ""
+    real: object = None  # ti.f32 or ti.f64
+    np_real: object = None  # numpy's matching dtype name
+
+
+RUNTIME = _Runtime()
+
+
+def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None, **ti_kwargs) -> None:
+    """(Re)initialise Taichi for taichi_quantum.
+
+    arch: one of ``ARCHS`` (Taichi's backend names). precision: ``"f32"`` or ``"f64"``, the type of
+    every real field and literal. threads: CPU worker threads (``cpu_max_num_threads``), ``None`` for
+    Taichi's default. Extra keyword arguments go to ``ti.init`` unchanged.
+    """
+    if not isinstance(arch, str) or arch not in ARCHS:
+        raise ValueError(f"arch must be one of {ARCHS}, got {arch!r}")
+    if not isinstance(precision, str) or precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if threads is not None:
+        if isinstance(threads, bool) or not isinstance(threads, int):
+            raise TypeError(f"threads must be an int or None, got {type(threads).__name__}")
+        if threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        ti_kwargs["cpu_max_num_threads"] = threads
+    real = ti.f64 if precision == "f64" else ti.f32
+    ti_kwargs.setdefault("log_level", ti.WARN)
+    ti.init(arch=getattr(ti, arch), default_fp=real, **ti_kwargs)
+    RUNTIME.initialised = True
+    RUNTIME.generation += 1
+    RUNTIME.arch = arch
+    RUNTIME.precision = precision
+    RUNTIME.real = real
+    RUNTIME.np_real = "float64" if precision == "f64" else "float32"
+
+
+def require_init() -> int:
+    """Return the current runtime generation, or raise if ``init`` was never called."""
+    if not RUNTIME.initialised:
+        raise RuntimeError("taichi_quantum is not initialised: call tq.init(arch=..., precision=...) first")
+    return RUNTIME.generation
+
+
+def is_finite_number(value) -> bool:
+    """True for a real, finite Python or NumPy number (bool excluded)."""
+    if isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except (TypeError, ValueError):
+        return False

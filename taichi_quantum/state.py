@@ -1,0 +1,88 @@
+"""Particle state: the fields every tick reads and writes.
+
+Hot data (touched every tick) is ``x``, ``v``, ``a`` with one row per integrator stage, as in the
+course's RK4 design (``pos[4]``, ``vel[4]``, ``acc[4]``): row 0 is the particle's state, rows 1-3
+are scratch for multi-stage integrators (and row 0 of ``a`` is the acceleration cache of
+Verlet/leapfrog). Cold data (changed only when particles are added or respawned) is ``inv_mass``
+and ``charge``. Forces are not stored: each particle gathers its total force in registers
+(see ``forces``), so there is no force accumulator to clear and no float atomics.
+"""
+
+import numpy as np
+import taichi as ti
+
+STAGES = 4
+
+
+@ti.data_oriented
+class ParticleState:
+    """Fields of ``capacity`` particles in ``dim`` dimensions, all in one SNode tree.
+
+    x, v, a: vector fields of shape (STAGES, capacity) (position in m, velocity in m/s, acceleration
+    in m/s^2). inv_mass: (capacity,), 1/kg, 0 for a fixed particle. charge: (capacity,).
+    render: (capacity,) f32 positions for drawing. e_kin, e_pot: (capacity,) per-particle energy
+    shares written by the energy kernel.
+    """
+
+    def __init__(self, capacity: int, dim: int, real):
+        self.capacity, self.dim, self.real = capacity, dim, real
+        fb = ti.FieldsBuilder()
+        self.x = ti.Vector.field(dim, real)
+        self.v = ti.Vector.field(dim, real)
+        self.a = ti.Vector.field(dim, real)
+        fb.dense(ti.ij, (STAGES, capacity)).place(self.x)
+        fb.dense(ti.ij, (STAGES, capacity)).place(self.v)
+        fb.dense(ti.ij, (STAGES, capacity)).place(self.a)
+        self.inv_mass = ti.field(real)
+        self.charge = ti.field(real)
+        self.e_kin = ti.field(real)
+        self.e_pot = ti.field(real)
+        fb.dense(ti.i, capacity).place(self.inv_mass, self.charge, self.e_kin, self.e_pot)
+        self.render = ti.Vector.field(dim, ti.f32)
+        fb.dense(ti.i, capacity).place(self.render)
+        self._tree = fb.finalize()
+
+    def destroy(self) -> None:
+        """Free the fields (Taichi can hold only a few hundred SNode trees per process)."""
+        if self._tree is not None:
+            self._tree.destroy()
+            self._tree = None
+
+    @ti.kernel
+    def write(self, ids: ti.types.ndarray(), x: ti.types.ndarray(), v: ti.types.ndarray(),
+              inv_mass: ti.types.ndarray(), charge: ti.types.ndarray()):
+        """Set particles ``ids[t]`` to the given state (row 0) and clear their acceleration."""
+        for t in range(ids.shape[0]):
+            i = ids[t]
+            for d in ti.static(range(self.dim)):
+                self.x[0, i][d] = x[t, d]
+                self.v[0, i][d] = v[t, d]
+            self.a[0, i] = ti.Vector.zero(self.real, self.dim)
+            self.inv_mass[i] = inv_mass[t]
+            self.charge[i] = charge[t]
+            self.render[i] = ti.cast(self.x[0, i], ti.f32)
+
+    @ti.kernel
+    def read(self, n: ti.i32, row: ti.template(), out: ti.types.ndarray()):
+        """Copy row 0 of ``row`` (one of x, v, a) for the first n particles into ``out`` (n, dim)."""
+        for i in range(n):
+            for d in ti.static(range(self.dim)):
+                out[i, d] = row[0, i][d]
+
+    @ti.kernel
+    def read_render(self, n: ti.i32, out: ti.types.ndarray()):
+        for i in range(n):
+            for d in ti.static(range(self.dim)):
+                out[i, d] = self.render[i][d]
+
+    @ti.kernel
+    def interpolate(self, n: ti.i32, remaining: ti.f64):
+        """Render positions ``x + remaining * v`` (the course's ``interpolate``)."""
+        for i in range(n):
+            self.render[i] = ti.cast(self.x[0, i] + ti.cast(remaining, self.real) * self.v[0, i], ti.f32)
+
+    def read_rows(self, n: int, row) -> np.ndarray:
+        out = np.empty((n, self.dim), dtype=np.float64 if self.real == ti.f64 else np.float32)
+        if n:
+            self.read(n, row, out)
+        return out.astype(np.float64)
