@@ -5,21 +5,22 @@ acceleration of particle i is ``A_i(x, v) = g + F_i(x, v) / m_i`` (zero for a fi
 force gathered from every registered generator inside the kernel that needs it. Damping is applied
 once per tick after the step as ``v *= damping ** dt`` (see ``World.damping``).
 
-Kernel launches per tick (coupled = some generator reads other particles, i.e. springs/magnetism):
+Every tick is one kernel launch; its stages are parallel loops run one after the other inside it
+(coupled = some generator reads other particles' positions, i.e. springs or magnetism):
 
-=====================  ======================================  =========  ===========
-integrator             scheme                                  launches   force evals
-=====================  ======================================  =========  ===========
-euler                  x += dt v;  v += dt a(x, v)             2 (1)      1
-semi_implicit_euler    v += dt a(x, v);  x += dt v             2 (1)      1
-midpoint               stage at x + dt/2 v, then full step     2          2
-verlet                 kick dt/2, drift, a(x'), kick dt/2      2 (1)      1 (cached)
-leapfrog               drift, a(x'), kick dt (v half a step     2 (1)      1 (cached)
+=====================  ======================================  ================  ===========
+integrator             scheme                                  loops per tick    force evals
+=====================  ======================================  ================  ===========
+euler                  x += dt v;  v += dt a(x, v)             2 (1)             1
+semi_implicit_euler    v += dt a(x, v);  x += dt v             2 (1)             1
+midpoint               stage at x + dt/2 v, then full step     2                 2
+verlet                 kick dt/2, drift, a(x'), kick dt/2      2 (1)             1 (cached)
+leapfrog               drift, a(x'), kick dt (v half a step    2 (1)             1 (cached)
                        ahead of x)
-rk4                    the course's stage scheme               4 (1)      4
-=====================  ======================================  =========  ===========
+rk4                    the course's stage scheme               4 (1)             4
+=====================  ======================================  ================  ===========
 
-(in brackets: when no generator is coupled, the stages are fused into one launch and the
+(in brackets: when no generator is coupled, the stages are fused into one loop and the
 intermediate stages never go through memory).
 """
 
@@ -31,37 +32,49 @@ from .state import ParticleState
 class StageKernels:
     """The Taichi kernels of one world, specialised for its set of force generators.
 
-    Built again (and so recompiled on first use) only when a generator is added; every run-time
-    parameter is a kernel argument or a field, so nothing else triggers a compile.
+    Each integrator's tick is *one* kernel launch: its stages are consecutive top-level loops of
+    that kernel, which Taichi runs as parallel tasks one after the other (a barrier between them),
+    so a tick pays Python's launch overhead once. Built again (recompiled on first use) only when a
+    generator is added; every run-time parameter is a kernel argument or a field.
     """
 
     def __init__(self, state: ParticleState, generators: tuple):
-        self.fused = not any(g.coupled for g in generators)
+        self.fused = fused = not any(g.coupled for g in generators)
         real, dim = state.real, state.dim
-        vec = ti.types.vector(dim, real)
-        x, v, a, inv_mass = state.x, state.v, state.a, state.inv_mass
+        x, v, a, inv_mass, gravity = state.x, state.v, state.a, state.inv_mass, state.gravity
 
         @ti.func
-        def accel(i, xi, vi, s, g):
+        def accel(i, xi, vi, s):
             """a_i = g + (sum of the generators' forces) / m_i; zero for a fixed particle."""
             f = ti.Vector.zero(real, dim)
             for gen in ti.static(generators):
                 f += gen.force(i, xi, vi, s)
             acc = ti.Vector.zero(real, dim)
             if inv_mass[i] > 0:
-                acc = g + inv_mass[i] * f
+                acc = gravity[None] + inv_mass[i] * f
             return acc
 
-        @ti.kernel
-        def accelerations(n: ti.i32, s: ti.i32, g: vec):
+        # -- stages (each a parallel loop over the particles) ---------------------------------
+        @ti.func
+        def stage_accelerations(n, s):
             for i in range(n):
-                a[s, i] = accel(i, x[s, i], v[s, i], s, g)
+                a[s, i] = accel(i, x[s, i], v[s, i], s)
 
-        @ti.kernel
-        def euler(n: ti.i32, dt: real, g: vec, damp: real, semi: ti.template()):
+        @ti.func
+        def stage_euler_to(n, s, h):
+            """a[s] at stage s, then Euler from the base state by h to stage s + 1. The positions
+            written (row s + 1) are not the ones read (row s), so this is race-free in one loop."""
+            for i in range(n):
+                ai = accel(i, x[s, i], v[s, i], s)
+                a[s, i] = ai
+                x[s + 1, i] = x[0, i] + h * v[s, i]
+                v[s + 1, i] = v[0, i] + h * ai
+
+        @ti.func
+        def stage_euler_update(n, dt, damp, semi: ti.template()):
             for i in range(n):
                 xi, vi = x[0, i], v[0, i]
-                ai = accel(i, xi, vi, 0, g) if ti.static(self.fused) else a[0, i]
+                ai = accel(i, xi, vi, 0) if ti.static(fused) else a[0, i]
                 if ti.static(semi):
                     vi += dt * ai
                     xi += dt * vi
@@ -71,70 +84,91 @@ class StageKernels:
                 x[0, i] = xi
                 v[0, i] = damp * vi
 
-        @ti.kernel
-        def rk_stage(n: ti.i32, s: ti.i32, h: real, g: vec):
-            # a[s] at stage s, then Euler from the base state by h to stage s + 1. The positions
-            # written (row s + 1) are not the ones read (row s), so one launch is race-free.
-            for i in range(n):
-                ai = accel(i, x[s, i], v[s, i], s, g)
-                a[s, i] = ai
-                x[s + 1, i] = x[0, i] + h * v[s, i]
-                v[s + 1, i] = v[0, i] + h * ai
-
-        @ti.kernel
-        def rk4_finish(n: ti.i32, dt: real, g: vec, damp: real):
-            for i in range(n):
-                a3 = accel(i, x[3, i], v[3, i], 3, g)
-                x[0, i] += dt / 6 * (v[0, i] + 2 * v[1, i] + 2 * v[2, i] + v[3, i])
-                v[0, i] = damp * (v[0, i] + dt / 6 * (a[0, i] + 2 * a[1, i] + 2 * a[2, i] + a3))
-
-        @ti.kernel
-        def rk4_fused(n: ti.i32, dt: real, g: vec, damp: real):
-            # Per-particle forces only: the four stages stay in registers.
-            for i in range(n):
-                x0, v0 = x[0, i], v[0, i]
-                a0 = accel(i, x0, v0, 0, g)
-                x1, v1 = x0 + dt / 2 * v0, v0 + dt / 2 * a0
-                a1 = accel(i, x1, v1, 0, g)
-                x2, v2 = x0 + dt / 2 * v1, v0 + dt / 2 * a1
-                a2 = accel(i, x2, v2, 0, g)
-                x3, v3 = x0 + dt * v2, v0 + dt * a2
-                a3 = accel(i, x3, v3, 0, g)
-                x[0, i] = x0 + dt / 6 * (v0 + 2 * v1 + 2 * v2 + v3)
-                v[0, i] = damp * (v0 + dt / 6 * (a0 + 2 * a1 + 2 * a2 + a3))
-
-        @ti.kernel
-        def midpoint_finish(n: ti.i32, dt: real, g: vec, damp: real):
-            for i in range(n):
-                a1 = accel(i, x[1, i], v[1, i], 1, g)
-                x[0, i] += dt * v[1, i]
-                v[0, i] = damp * (v[0, i] + dt * a1)
-
-        @ti.kernel
-        def drift(n: ti.i32, dt: real, kick: real):
-            # v += kick * a (the cached acceleration at x), then x += dt v.
+        @ti.func
+        def stage_drift(n, dt, kick):
+            """v += kick * a (the cached acceleration at x), then x += dt v."""
             for i in range(n):
                 vi = v[0, i] + kick * a[0, i]
                 v[0, i] = vi
                 x[0, i] += dt * vi
 
-        @ti.kernel
-        def accel_kick(n: ti.i32, kick: real, g: vec, damp: real):
+        @ti.func
+        def stage_accel_kick(n, kick, damp):
             for i in range(n):
-                ai = accel(i, x[0, i], v[0, i], 0, g)
+                ai = accel(i, x[0, i], v[0, i], 0)
                 a[0, i] = ai
                 v[0, i] = damp * (v[0, i] + kick * ai)
 
-        @ti.kernel
-        def drift_accel_kick(n: ti.i32, dt: real, kick0: real, kick1: real, g: vec, damp: real):
-            # drift + accel_kick in one launch for per-particle forces.
+        @ti.func
+        def stage_drift_accel_kick(n, dt, kick0, kick1, damp):
+            """drift and accel_kick in one loop, for per-particle forces only."""
             for i in range(n):
                 vi = v[0, i] + kick0 * a[0, i]
                 xi = x[0, i] + dt * vi
-                ai = accel(i, xi, vi, 0, g)
+                ai = accel(i, xi, vi, 0)
                 x[0, i] = xi
                 a[0, i] = ai
                 v[0, i] = damp * (vi + kick1 * ai)
+
+        # -- one kernel per integrator tick -------------------------------------------------------
+        @ti.kernel
+        def euler(n: ti.i32, dt: real, damp: real):
+            if ti.static(not fused):
+                stage_accelerations(n, 0)
+            stage_euler_update(n, dt, damp, False)
+
+        @ti.kernel
+        def semi_implicit_euler(n: ti.i32, dt: real, damp: real):
+            if ti.static(not fused):
+                stage_accelerations(n, 0)
+            stage_euler_update(n, dt, damp, True)
+
+        @ti.kernel
+        def midpoint(n: ti.i32, dt: real, damp: real):
+            stage_euler_to(n, 0, dt / 2)
+            for i in range(n):
+                a1 = accel(i, x[1, i], v[1, i], 1)
+                x[0, i] += dt * v[1, i]
+                v[0, i] = damp * (v[0, i] + dt * a1)
+
+        @ti.kernel
+        def kick_drift_kick(n: ti.i32, dt: real, kick0: real, kick1: real, damp: real):
+            """Verlet (kick0 = kick1 = dt/2) and leapfrog (kick0 = dt/2 - lead, kick1 = dt)."""
+            if ti.static(fused):
+                stage_drift_accel_kick(n, dt, kick0, kick1, damp)
+            else:
+                stage_drift(n, dt, kick0)
+                stage_accel_kick(n, kick1, damp)
+
+        @ti.kernel
+        def rk4(n: ti.i32, dt: real, damp: real):
+            if ti.static(fused):
+                # Per-particle forces only: the four stages stay in registers.
+                for i in range(n):
+                    x0, v0 = x[0, i], v[0, i]
+                    a0 = accel(i, x0, v0, 0)
+                    x1, v1 = x0 + dt / 2 * v0, v0 + dt / 2 * a0
+                    a1 = accel(i, x1, v1, 0)
+                    x2, v2 = x0 + dt / 2 * v1, v0 + dt / 2 * a1
+                    a2 = accel(i, x2, v2, 0)
+                    x3, v3 = x0 + dt * v2, v0 + dt * a2
+                    a3 = accel(i, x3, v3, 0)
+                    x[0, i] = x0 + dt / 6 * (v0 + 2 * v1 + 2 * v2 + v3)
+                    v[0, i] = damp * (v0 + dt / 6 * (a0 + 2 * a1 + 2 * a2 + a3))
+            else:
+                stage_euler_to(n, 0, dt / 2)
+                stage_euler_to(n, 1, dt / 2)
+                stage_euler_to(n, 2, dt)
+                for i in range(n):
+                    a3 = accel(i, x[3, i], v[3, i], 3)
+                    x[0, i] += dt / 6 * (v[0, i] + 2 * v[1, i] + 2 * v[2, i] + v[3, i])
+                    v[0, i] = damp * (v[0, i] + dt / 6 * (a[0, i] + 2 * a[1, i] + 2 * a[2, i] + a3))
+
+        # -- helpers outside the tick -------------------------------------------------------------
+        @ti.kernel
+        def accelerations(n: ti.i32):
+            """Fill the acceleration cache a[0] = A(x, v) (Verlet/leapfrog after a change)."""
+            stage_accelerations(n, 0)
 
         @ti.kernel
         def kick(n: ti.i32, c: real):
@@ -142,7 +176,7 @@ class StageKernels:
                 v[0, i] += c * a[0, i]
 
         @ti.kernel
-        def energy(n: ti.i32, g: vec, lead: real):
+        def energy(n: ti.i32, lead: real):
             # Per-particle shares, summed on the host in a fixed order (reproducible).
             for i in range(n):
                 ek = ti.cast(0.0, real)
@@ -150,7 +184,7 @@ class StageKernels:
                 if inv_mass[i] > 0:
                     vi = v[0, i] - lead * a[0, i]  # leapfrog: velocity synchronised with x
                     ek = 0.5 * vi.dot(vi) / inv_mass[i]
-                    ep = -g.dot(x[0, i]) / inv_mass[i]
+                    ep = -gravity[None].dot(x[0, i]) / inv_mass[i]
                 for gen in ti.static(generators):
                     ep += gen.potential(i)
                 state.e_kin[i] = ek
@@ -177,64 +211,46 @@ class StageKernels:
                     ti.atomic_min(first, i)
             return first
 
-        self.accelerations, self.euler, self.rk_stage = accelerations, euler, rk_stage
-        self.rk4_finish, self.rk4_fused, self.midpoint_finish = rk4_finish, rk4_fused, midpoint_finish
-        self.drift, self.accel_kick, self.drift_accel_kick = drift, accel_kick, drift_accel_kick
-        self.kick, self.energy, self.first_non_finite = kick, energy, first_non_finite
+        self.euler, self.semi_implicit_euler, self.midpoint = euler, semi_implicit_euler, midpoint
+        self.kick_drift_kick, self.rk4 = kick_drift_kick, rk4
+        self.accelerations, self.kick, self.energy, self.first_non_finite = accelerations, kick, energy, first_non_finite
 
 
 class Integrator:
-    """One tick of ``dt``: ``step(world, k, n, dt, g, damp)`` launches the stage kernels ``k``."""
+    """One tick of ``dt``: ``step(world, k, n, dt, damp)`` launches the tick kernel in ``k``."""
 
     name = ""
     order = 0
     force_evals = 0
-    #: True for the schemes that keep an acceleration in ``a[0]`` from one tick to the next.
-    caches_acceleration = False
 
-    def step(self, world, k: StageKernels, n: int, dt: float, g, damp: float) -> None:
-        raise NotImplementedError
+    def step(self, world, k: StageKernels, n: int, dt: float, damp: float) -> None:
+        getattr(k, self.name)(n, dt, damp)
 
 
 class Euler(Integrator):
+    """Explicit (forward) Euler: x += dt v; v += dt a(x, v)."""
     name, order, force_evals = "euler", 1, 1
-    semi = False
-
-    def step(self, world, k, n, dt, g, damp):
-        if not k.fused:
-            k.accelerations(n, 0, g)
-        k.euler(n, dt, g, damp, self.semi)
 
 
-class SemiImplicitEuler(Euler):
-    """Symplectic Euler: the velocity is updated first and the new velocity moves the particle."""
-    name = "semi_implicit_euler"
-    semi = True
+class SemiImplicitEuler(Integrator):
+    """Symplectic Euler: v += dt a(x, v) first, then the new velocity moves the particle."""
+    name, order, force_evals = "semi_implicit_euler", 1, 1
 
 
 class Midpoint(Integrator):
     """RK2 midpoint: evaluate at ``(x + dt/2 v, v + dt/2 a)`` and take the full step with that slope."""
     name, order, force_evals = "midpoint", 2, 2
 
-    def step(self, world, k, n, dt, g, damp):
-        k.rk_stage(n, 0, dt / 2, g)
-        k.midpoint_finish(n, dt, g, damp)
-
 
 class VelocityVerlet(Integrator):
-    """v += dt/2 a; x += dt v; a = A(x, v); v += dt/2 a. The acceleration is reused by the next
-    tick (velocity-dependent forces such as drag see the half-step velocity)."""
+    """v += dt/2 a; x += dt v; a = A(x, v); v += dt/2 a. The acceleration is reused by the next tick
+    (velocity-dependent forces such as drag see the half-step velocity)."""
     name, order, force_evals = "verlet", 2, 1
-    caches_acceleration = True
 
-    def step(self, world, k, n, dt, g, damp):
+    def step(self, world, k, n, dt, damp):
         if not world._acc_valid:
-            k.accelerations(n, 0, g)
-        if k.fused:
-            k.drift_accel_kick(n, dt, dt / 2, dt / 2, g, damp)
-        else:
-            k.drift(n, dt, dt / 2)
-            k.accel_kick(n, dt / 2, g, damp)
+            k.accelerations(n)
+        k.kick_drift_kick(n, dt, dt / 2, dt / 2, damp)
         world._acc_valid = True
 
 
@@ -244,16 +260,11 @@ class Leapfrog(Integrator):
     the start-up half kick after a switch), drifts, then kicks a full dt at the new positions.
     ``velocities()`` removes the lead again (``v - lead * a``)."""
     name, order, force_evals = "leapfrog", 2, 1
-    caches_acceleration = True
 
-    def step(self, world, k, n, dt, g, damp):
+    def step(self, world, k, n, dt, damp):
         if not world._acc_valid:
-            k.accelerations(n, 0, g)
-        if k.fused:
-            k.drift_accel_kick(n, dt, dt / 2 - world._lead, dt, g, damp)
-        else:
-            k.drift(n, dt, dt / 2 - world._lead)
-            k.accel_kick(n, dt, g, damp)
+            k.accelerations(n)
+        k.kick_drift_kick(n, dt, dt / 2 - world._lead, dt, damp)
         world._acc_valid = True
         world._lead = dt / 2
 
@@ -262,15 +273,6 @@ class RK4(Integrator):
     """The course's RK4: accelerations at stage 0, Euler by dt/2, dt/2, dt from the base state to
     stages 1-3, then the weighted combination ``(k0 + 2 k1 + 2 k2 + k3) / 6``."""
     name, order, force_evals = "rk4", 4, 4
-
-    def step(self, world, k, n, dt, g, damp):
-        if k.fused:
-            k.rk4_fused(n, dt, g, damp)
-            return
-        k.rk_stage(n, 0, dt / 2, g)
-        k.rk_stage(n, 1, dt / 2, g)
-        k.rk_stage(n, 2, dt, g)
-        k.rk4_finish(n, dt, g, damp)
 
 
 REGISTRY = {cls.name: cls for cls in (Euler, SemiImplicitEuler, Midpoint, VelocityVerlet, Leapfrog, RK4)}

@@ -21,7 +21,8 @@ class ParticleState:
     x, v, a: vector fields of shape (STAGES, capacity) (position in m, velocity in m/s, acceleration
     in m/s^2). inv_mass: (capacity,), 1/kg, 0 for a fixed particle. charge: (capacity,).
     render: (capacity,) f32 positions for drawing. e_kin, e_pot: (capacity,) per-particle energy
-    shares written by the energy kernel.
+    shares written by the energy kernel. gravity: 0-d, the acceleration
+    applied to every movable particle (zero when gravity is switched off).
     """
 
     def __init__(self, capacity: int, dim: int, real):
@@ -40,6 +41,8 @@ class ParticleState:
         fb.dense(ti.i, capacity).place(self.inv_mass, self.charge, self.e_kin, self.e_pot)
         self.render = ti.Vector.field(dim, ti.f32)
         fb.dense(ti.i, capacity).place(self.render)
+        self.gravity = ti.Vector.field(dim, real)  # the effective gravity (zero when switched off)
+        fb.place(self.gravity)
         self._tree = fb.finalize()
 
     def destroy(self) -> None:

@@ -100,6 +100,7 @@ class World:
         self.dropped_time = 0.0  #: seconds of frame time dropped by the tick cap, in total
         self._acc_valid = False  # a[0] holds A(x, v) for the current state (Verlet/leapfrog)
         self._lead = 0.0  # leapfrog: how far (s) the stored velocity leads the positions
+        self._write_gravity()
 
     # -- argument checks ---------------------------------------------------------------------------
     @staticmethod
@@ -214,6 +215,7 @@ class World:
         g = _checks.vector(value, "gravity", self.dim)
         self._before_change()
         self._gravity = g
+        self._write_gravity()
 
     @property
     def gravity_enabled(self) -> bool:
@@ -225,6 +227,7 @@ class World:
         self._check_bool(value, "gravity_enabled")
         self._before_change()
         self._gravity_enabled = bool(value)
+        self._write_gravity()
 
     @property
     def damping(self) -> float:
@@ -245,8 +248,8 @@ class World:
         self._check_alive()
         self._delta = self._check_delta(value)
 
-    def _effective_gravity(self) -> tuple:
-        return tuple(float(c) for c in self._gravity) if self._gravity_enabled else (0.0,) * self.dim
+    def _write_gravity(self) -> None:
+        self._state.gravity[None] = self._gravity.tolist() if self._gravity_enabled else [0.0] * self.dim
 
     def _before_change(self) -> None:
         """Called before anything that changes the forces or the state outside a tick: synchronise
@@ -367,7 +370,7 @@ class World:
         n = self._count
         if n:
             damp = self._damping ** dt  # v(t + dt) = v(t) * damping^dt: exact for v' = ln(damping) v
-            self._integrator.step(self, self.stage_kernels, n, dt, self._effective_gravity(), damp)
+            self._integrator.step(self, self.stage_kernels, n, dt, damp)
         self._tick_time += Fraction(dt)
         self.ticks += 1
         if self.check_every and self.ticks % self.check_every == 0:
@@ -474,7 +477,7 @@ class World:
         n = self._count
         if not n:
             return {"kinetic": 0.0, "potential": 0.0, "total": 0.0}
-        self.stage_kernels.energy(n, self._effective_gravity(), self._lead)
+        self.stage_kernels.energy(n, self._lead)
         kinetic = math.fsum(self._state.e_kin.to_numpy()[:n].tolist())
         potential = math.fsum(self._state.e_pot.to_numpy()[:n].tolist())
         return {"kinetic": kinetic, "potential": potential, "total": kinetic + potential}

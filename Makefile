@@ -1,0 +1,36 @@
+# Set-up and entry points. Every target creates .venv and installs requirements.txt when needed.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+SCENE ?= fountain
+
+.PHONY: venv test demo run report bench clean
+
+$(STAMP): requirements.txt pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -r requirements.txt
+	$(PY) -m pip install -q --no-deps -e .
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+# pytest exits 5 when it collected no test: that is a failure here, not a pass.
+test: $(STAMP)
+	$(PY) -m pytest -q; rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 1; fi; exit $$rc
+
+demo: $(STAMP)
+	$(PY) -m taichi_quantum.demo
+
+run: $(STAMP)
+	$(PY) -m scenes.$(SCENE)
+
+report: $(STAMP)
+	$(PY) -m taichi_quantum.report
+
+bench: $(STAMP)
+	$(PY) -m taichi_quantum.bench
+
+clean:
+	rm -rf $(VENV) out .pytest_cache
