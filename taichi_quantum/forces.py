@@ -13,6 +13,9 @@ kernels:
   reproducible on any thread count.
 * ``potential(i)``: particle ``i``'s share of the generator's potential energy at row 0 (a pair
   energy is split half to each end).
+* springs only: ``jacobian_apply(i, dx, s)`` and ``jacobian_diagonal(i, s)``, the (clamped) force
+  Jacobian applied to a displacement field and its diagonal block, gathered the same way; the
+  ``implicit_euler`` integrator uses them matrix-free.
 
 Parameters a user changes at run time (stiffness, k, eps, anchors, the fixed charge) live in fields,
 so setting them never recompiles a kernel.
@@ -177,6 +180,29 @@ class _SpringLaw:
         stretch = d.norm() - rest
         return 0.5 * stiffness * stretch * stretch
 
+    @ti.func
+    def spring_jacobian(self, d, stiffness, rest):
+        """dF/dd of the spring law, with the geometric term clamped for implicit solvers.
+
+        Exactly, ``dF/dd = -k (u u^T + (1 - rest/|d|) (I - u u^T))`` with ``u = d/|d|``. For a
+        compressed spring (``|d| < rest``) the factor of the second (geometric) term is negative, so
+        dF/dd has a positive eigenvalue across the spring (the buckling direction) and the implicit
+        system ``M - h^2 dF/dx`` can become indefinite. As is usual in implicit cloth solvers the
+        factor is clamped to ``max(0, 1 - rest/|d|)``: ``-dF/dd`` stays positive semi-definite (the
+        solve is a damped approximation across compressed springs only). At zero length the factor
+        is 1 for ``rest = 0`` (the law is ``-k d`` there) and 0 otherwise (no direction).
+        """
+        length = d.norm()
+        eye = ti.Matrix.identity(self._real, d.n)
+        jac = ti.Matrix.zero(self._real, d.n, d.n)
+        if rest == 0:
+            jac = -stiffness * eye
+        elif length > 0:
+            u = d / length
+            c = ti.max(1.0 - rest / length, 0.0)
+            jac = -stiffness * ((1.0 - c) * u.outer_product(u) + c * eye)
+        return jac
+
 
 @ti.data_oriented
 class Spring(ForceGenerator, _SpringLaw):
@@ -273,6 +299,28 @@ class Spring(ForceGenerator, _SpringLaw):
             k = self.spring_of[e]
             f += self.spring_force(xi - self._state.x[s, self.other[e]], self.stiffness_field[k], self.rest_field[k])
         return f
+
+    @ti.func
+    def jacobian_apply(self, i, dx, s):
+        """(dF_i/dx) dx: the clamped Jacobian of particle i's springs (positions of row s) applied to
+        the displacement field ``dx`` (one vector per particle), gathered over i's springs."""
+        f = ti.Vector.zero(self._real, self._state.dim)
+        for e in range(self.offsets[i], self.offsets[i + 1]):
+            k, j = self.spring_of[e], self.other[e]
+            jac = self.spring_jacobian(self._state.x[s, i] - self._state.x[s, j], self.stiffness_field[k],
+                                       self.rest_field[k])
+            f += jac @ (dx[i] - dx[j])
+        return f
+
+    @ti.func
+    def jacobian_diagonal(self, i, s):
+        """dF_i/dx_i: the (dim, dim) diagonal block of the clamped Jacobian (for preconditioners)."""
+        jac = ti.Matrix.zero(self._real, self._state.dim, self._state.dim)
+        for e in range(self.offsets[i], self.offsets[i + 1]):
+            k = self.spring_of[e]
+            jac += self.spring_jacobian(self._state.x[s, i] - self._state.x[s, self.other[e]],
+                                        self.stiffness_field[k], self.rest_field[k])
+        return jac
 
     @ti.func
     def potential(self, i):
@@ -374,6 +422,21 @@ class FixedSpring(ForceGenerator, _SpringLaw):
             k = self.entry[e]
             f += self.spring_force(xi - self.anchor_field[k], self.stiffness_field[k], self.rest_field[k])
         return f
+
+    @ti.func
+    def jacobian_apply(self, i, dx, s):
+        """(dF_i/dx) dx for particle i's fixed springs (positions of row s); see :class:`Spring`."""
+        return self.jacobian_diagonal(i, s) @ dx[i]
+
+    @ti.func
+    def jacobian_diagonal(self, i, s):
+        """dF_i/dx_i of particle i's fixed springs (the only non-zero block of their Jacobian)."""
+        jac = ti.Matrix.zero(self._real, self._state.dim, self._state.dim)
+        for e in range(self.offsets[i], self.offsets[i + 1]):
+            k = self.entry[e]
+            jac += self.spring_jacobian(self._state.x[s, i] - self.anchor_field[k], self.stiffness_field[k],
+                                        self.rest_field[k])
+        return jac
 
     @ti.func
     def potential(self, i):

@@ -18,6 +18,8 @@ verlet                 kick dt/2, drift, a(x'), kick dt/2      2 (1)            
 leapfrog               drift, a(x'), kick dt (v half a step    2 (1)             1 (cached)
                        ahead of x)
 rk4                    the course's stage scheme               4 (1)             4
+implicit_euler         linearised backward Euler, springs      3 + CG iters      1 + 1 per
+                       implicit, matrix-free CG (implicit.py)  (3 kernels)       CG iter (K p)
 =====================  ======================================  ================  ===========
 
 (in brackets: when no generator is coupled, the stages are fused into one loop and the
@@ -275,5 +277,8 @@ class RK4(Integrator):
     name, order, force_evals = "rk4", 4, 4
 
 
-REGISTRY = {cls.name: cls for cls in (Euler, SemiImplicitEuler, Midpoint, VelocityVerlet, Leapfrog, RK4)}
+from .implicit import ImplicitEuler  # noqa: E402 (subclasses Integrator, defined above)
+
+REGISTRY = {cls.name: cls for cls in (Euler, SemiImplicitEuler, Midpoint, VelocityVerlet, Leapfrog, RK4,
+                                      ImplicitEuler)}
 INTEGRATORS = tuple(REGISTRY)

@@ -20,6 +20,7 @@ import taichi as ti
 
 from . import _checks
 from .forces import ForceGenerator
+from .implicit import ImplicitSolver
 from .integrators import INTEGRATORS, REGISTRY, StageKernels
 from .runtime import RUNTIME, require_init
 from .state import ParticleState
@@ -28,18 +29,25 @@ from .state import ParticleState
 #: number of ticks (60 x 1/60 s against 240 x 1/240 s) give the same number of ticks despite rounding.
 _CLOCK_SLACK = 1e-9
 
+#: Default ``World.energy_growth_limit``: a particle with a million times the world's whole energy
+#: scale is a blow-up, not physics (stable runs stay within a few times it; see ``check_energy``).
+DEFAULT_ENERGY_GROWTH_LIMIT = 1e6
+
 
 class SimulationDiverged(RuntimeError):
-    """Raised by ``tick``/``simulate`` when the state stops being finite (see ``check_every``).
+    """Raised by ``tick``/``simulate`` when the state stops being finite or its energy explodes
+    (see ``check_every`` and ``energy_growth_limit``).
 
     Attributes: ``tick`` (index of the tick after which it was found), ``time`` (s), ``particle``
-    (lowest offending id) and ``cause`` (the likely reason, in words).
+    (lowest offending id), ``cause`` (the likely reason, in words) and ``reason`` (what was found:
+    ``"non_finite"`` or ``"energy"``).
     """
 
-    def __init__(self, tick: int, time: float, particle: int, cause: str):
-        self.tick, self.time, self.particle, self.cause = tick, time, particle, cause
+    def __init__(self, tick: int, time: float, particle: int, cause: str, reason: str = "non_finite",
+                 detail: str = "has a non-finite position or velocity"):
+        self.tick, self.time, self.particle, self.cause, self.reason = tick, time, particle, cause, reason
         super().__init__(f"simulation diverged at tick {tick} (t = {time:.6g} s): particle {particle} "
-                         f"has a non-finite position or velocity; likely cause: {cause}")
+                         f"{detail}; likely cause: {cause}")
 
 
 def _default_gravity(dim: int) -> tuple:
@@ -100,6 +108,10 @@ class World:
         self.dropped_time = 0.0  #: seconds of frame time dropped by the tick cap, in total
         self._acc_valid = False  # a[0] holds A(x, v) for the current state (Verlet/leapfrog)
         self._lead = 0.0  # leapfrog: how far (s) the stored velocity leads the positions
+        self._last_dt = delta  # length of the last tick (for divergence messages)
+        self._energy_growth_limit = DEFAULT_ENERGY_GROWTH_LIMIT
+        self._energy_reference = None  # J; taken at the next check (see check_energy)
+        self._solver = ImplicitSolver()  # implicit_euler's settings and fields: kept across switches
         self._write_gravity()
 
     # -- argument checks ---------------------------------------------------------------------------
@@ -148,6 +160,7 @@ class World:
         if self._generation == RUNTIME.generation:  # after a re-init Taichi has freed them already
             for gen in self._generators:
                 gen._destroy()
+            self._solver.destroy()
             self._state.destroy()
         self._kernels = None
 
@@ -156,6 +169,22 @@ class World:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    # -- snapshots ---------------------------------------------------------------------------------
+    def save(self, path) -> None:
+        """Write the full state (particles, generators, settings, clock) to the ``.npz`` file
+        ``path``; :meth:`load` restores it and the copy continues bitwise identically (same arch and
+        precision). See :mod:`taichi_quantum.snapshot`."""
+        from . import snapshot
+        snapshot.save(self, path)
+
+    @classmethod
+    def load(cls, path) -> "World":
+        """A new world restored from a snapshot written by :meth:`save`. Raises ``ValueError`` for a
+        corrupt, truncated or mismatched file (e.g. another precision than ``tq.init``'s), having
+        created nothing."""
+        from . import snapshot
+        return snapshot.load(cls, path)
 
     # -- read-only properties ----------------------------------------------------------------------
     @property
@@ -191,6 +220,13 @@ class World:
         if self._kernels is None:
             self._kernels = StageKernels(self._state, tuple(self._generators))
         return self._kernels
+
+    @property
+    def solver(self) -> ImplicitSolver:
+        """The ``implicit_euler`` solver: settings (``tolerance``, ``max_iterations``, ``on_failure``)
+        and the last implicit tick's ``iterations``/``residual``/``converged``; it belongs to the world,
+        so its settings survive integrator switches."""
+        return self._solver
 
     # -- run-time parameters (none of them recompiles a kernel) ------------------------------------
     @property
@@ -303,6 +339,7 @@ class World:
         ids = np.arange(self._count, self._count + k, dtype=np.int64)
         self._write(ids, x, v, inv_m, q)
         self._count += k
+        self._energy_reference = None
         return ids
 
     def respawn(self, ids, positions, velocities=None, masses=None, charges=None) -> None:
@@ -356,6 +393,7 @@ class World:
         generator._allocate(self)
         self._generators.append(generator)
         self._kernels = None
+        self._energy_reference = None
         return generator
 
     # -- the clock ---------------------------------------------------------------------------------
@@ -373,8 +411,9 @@ class World:
             self._integrator.step(self, self.stage_kernels, n, dt, damp)
         self._tick_time += Fraction(dt)
         self.ticks += 1
+        self._last_dt = dt
         if self.check_every and self.ticks % self.check_every == 0:
-            self.check_finite()
+            self.check_divergence()
 
     def simulate(self, frame_dt: float) -> int:
         """Advance the clock by one frame of ``frame_dt`` s; returns the number of ticks run.
@@ -412,6 +451,11 @@ class World:
             self._state.interpolate(self._count, remaining)
 
     # -- diagnostics -------------------------------------------------------------------------------
+    def check_divergence(self) -> None:
+        """The check run every ``check_every`` ticks: :meth:`check_finite`, then :meth:`check_energy`."""
+        self.check_finite()
+        self.check_energy()
+
     def check_finite(self) -> None:
         """Raise :class:`SimulationDiverged` if a position or velocity is not finite (one reduction
         on the device; only its result comes back)."""
@@ -421,12 +465,69 @@ class World:
         if first < self._count:
             raise SimulationDiverged(self.ticks, self.tick_time, int(first), self._likely_cause())
 
+    @property
+    def energy_growth_limit(self) -> float:
+        """How far the energy may grow before :meth:`check_energy` calls it a blow-up: a particle's
+        kinetic energy above ``energy_growth_limit * energy_reference`` raises. A real number > 1, or
+        ``math.inf`` to switch the energy criterion off (default ``DEFAULT_ENERGY_GROWTH_LIMIT``)."""
+        return self._energy_growth_limit
+
+    @energy_growth_limit.setter
+    def energy_growth_limit(self, value: float) -> None:
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise TypeError(f"energy_growth_limit must be a real number, got {type(value).__name__}")
+        if math.isnan(value) or value <= 1:
+            raise ValueError(f"energy_growth_limit must be > 1 (math.inf disables it), got {value}")
+        self._energy_growth_limit = float(value)
+
+    @property
+    def energy_reference(self) -> float | None:
+        """The energy scale (J) the growth limit is relative to: ``sum_i (K_i + |U_i|)`` over the
+        particles (kinetic energy and each particle's share of the potential energy, as in
+        :meth:`energy`), taken at the first check after particles or generators were added or
+        :meth:`reset_energy_reference` was called; ``None`` until then (or while it is zero)."""
+        return self._energy_reference
+
+    def reset_energy_reference(self) -> None:
+        """Take the energy reference again at the next check (e.g. after a scene's reset or after
+        putting much energy in on purpose)."""
+        self._energy_reference = None
+
+    def check_energy(self) -> None:
+        """Raise :class:`SimulationDiverged` if a particle's kinetic energy ``m |v|^2 / 2`` exceeds
+        ``energy_growth_limit * energy_reference``.
+
+        Cheap: one reduction kernel returns the lowest offending id (the state stays on the device);
+        the reference itself is taken once, with :meth:`energy`, after a change of particles or
+        generators. One particle's kinetic energy is compared with the whole world's energy scale, so
+        energy moving between particles, potential turning into kinetic, drag and damping never
+        trigger it; an unstable step (energy growing by a constant factor every tick) does, long
+        before the state overflows to inf. The fixed-order (``atomic_min``) result is deterministic.
+        """
+        n = self._count
+        if not n or math.isinf(self._energy_growth_limit):
+            return
+        if self._energy_reference is None:
+            self.energy()
+            scale = math.fsum(self._state.e_kin.to_numpy()[:n].tolist() +
+                              np.abs(self._state.e_pot.to_numpy()[:n]).tolist())
+            self._energy_reference = scale if math.isfinite(scale) and scale > 0 else None
+            return
+        bound = self._energy_growth_limit * self._energy_reference
+        first = self._state.first_above_kinetic(n, bound)
+        if first < n:
+            w = float(self._inv_mass[first])
+            v = self._state.read_rows(n, self._state.v)[first]
+            detail = (f"has kinetic energy {0.5 * float(v @ v) / w:.3g} J, above energy_growth_limit "
+                      f"{self._energy_growth_limit:.3g} x the reference energy {self._energy_reference:.3g} J")
+            raise SimulationDiverged(self.ticks, self.tick_time, int(first), self._likely_cause(), "energy", detail)
+
     def _likely_cause(self) -> str:
         """Compare the stiffest spring's k dt^2 / m with the integrator's linear-stability bound."""
         from .forces import FixedSpring, Spring
         from .stability import STABILITY_LIMIT
 
-        dt = self._delta if self._delta is not None else None
+        dt = self._last_dt
         worst = 0.0
         for gen in self._generators:
             if isinstance(gen, (Spring, FixedSpring)) and len(gen.stiffness):
@@ -440,6 +541,14 @@ class World:
             return (f"stiffness: highest spring frequency times dt is z = {z:.3g}, the {self.integrator} "
                     f"integrator is stable for z <= {limit:.3g}" + ("" if z > limit else " (so look elsewhere: "
                     "large velocities, very large dt or coincident charges)"))
+        from .forces import Drag
+        for gen in self._generators:
+            if isinstance(gen, Drag) and len(gen.ids) and dt:
+                # linear drag v' = -(k1/m) v: explicit steps overshoot (and grow) once k1 dt / m > 2
+                c = float((gen.k1 * self._inv_mass[gen.ids]).max()) * dt
+                if c > 2 and self.integrator != "implicit_euler":
+                    return (f"drag: k1 dt / m = {c:.3g}, explicit integrators need it below about 2 "
+                            "(smaller delta, weaker drag or heavier particles)")
         return "a step too large for the forces (try a smaller delta, more damping or a stabler integrator)"
 
     def positions(self) -> np.ndarray:

@@ -1,0 +1,316 @@
+"""Implicit (linearised backward) Euler for stiff springs, solved matrix-free by conjugate gradients.
+
+Backward Euler ``v1 = v0 + h M^-1 F(x1)``, ``x1 = x0 + h v1``, linearised about ``x0`` as in
+Baraff & Witkin ("Large steps in cloth simulation", 1998), ``F(x1) ~ F0 + K (x1 - x0)`` with
+``K = dF/dx``, is one linear system per tick for the velocity change ``dv``::
+
+    (M - h^2 K) dv = h (F0 + h K v0),    v1 = v0 + dv,    x1 = x0 + h v1,    v <- damping^h v1
+
+* Springs and fixed springs are implicit: ``K`` is their Jacobian, with the geometric term clamped
+  for compressed springs so that ``M - h^2 K`` is symmetric positive definite (see
+  ``forces._SpringLaw.spring_jacobian``). It is never assembled: the CG matrix-vector product gathers
+  ``K p`` per particle over its springs (``jacobian_apply``), recomputing each spring's 2x2/3x3 block
+  from the positions.
+* Drag, magnetism and gravity are explicit (in ``F0`` only). Gravity is constant, so that is exact.
+  Drag's Jacobian is local and cheap, but the drag of the scenes is weak (``k1 h / m`` far below
+  Euler's limit 2); magnetism's Jacobian is dense (every pair) and indefinite for attracting
+  charges, which CG cannot solve. So very strong drag or magnetism still limits the step here.
+* Fixed particles (``inv_mass = 0``) have ``dv = 0``: their rows of the system are the identity with
+  a zero right-hand side, so every CG vector stays zero on them and the springs to them act as
+  springs to a wall.
+* CG is preconditioned by the inverse of each particle's own diagonal block ``m I - h^2 K_ii``
+  (block Jacobi), starts from ``dv = 0`` every tick (no warm start: a tick depends on the state
+  ``(x, v)`` alone) and stops when the recursively updated residual reaches
+  ``|r| <= tolerance |b|`` or after ``max_iterations``.
+
+Determinism: there are no float atomics. Every per-particle quantity is gathered; each dot product
+is summed per block of ``BLOCK`` consecutive particles into a field (blocks in parallel, each in
+index order) and the block sums are added in index order by one thread. The summation order
+depends only on the particle count, so results are bitwise equal on any thread count. (Taichi's
+scalar reduction ``total[None] += a[i]`` in a parallel loop is not: measured on the CPU backend, a
+sum of 2^20 numbers gave the same bits in repeated runs at one thread count but different bits
+with 1, 2 and 4 threads, since each thread's partial sum covers a different range.)
+
+The solver's settings, last-tick statistics and scratch fields live on the world
+(``World.solver``, an :class:`ImplicitSolver`), so they survive switching integrators; the fields
+are allocated on the first implicit tick and freed by ``World.close()``.
+"""
+
+import math
+import warnings
+
+import taichi as ti
+
+from . import _checks
+from .integrators import Integrator
+
+#: Particles per block of the deterministic dot-product reduction.
+BLOCK = 64
+
+ON_FAILURE = ("warn", "raise")
+
+
+class ConvergenceWarning(RuntimeWarning):
+    """Warned after an implicit tick whose CG solve did not reach the tolerance (the tick used the
+    last iterate)."""
+
+
+class SolverNotConverged(RuntimeError):
+    """Raised (``on_failure="raise"``) when an implicit tick's CG solve did not reach the tolerance;
+    the tick is not applied (state and tick clock unchanged). Attributes: ``iterations``,
+    ``residual`` (relative, may be NaN for a non-finite state)."""
+
+    def __init__(self, iterations: int, residual: float, tolerance: float):
+        self.iterations, self.residual = iterations, residual
+        super().__init__(f"implicit_euler: CG did not converge: relative residual {residual:.3g} after "
+                         f"{iterations} iterations (tolerance {tolerance:.3g}); raise max_iterations, "
+                         "loosen tolerance or shorten the tick")
+
+
+class ImplicitSolver:
+    """Settings, statistics and scratch fields of one world's implicit solve (``World.solver``).
+
+    tolerance: relative residual ``|b - A dv| / |b|`` at which CG stops, in (0, 1).
+    max_iterations: cap on CG iterations per tick, >= 1. on_failure: what a tick that hits the cap
+    (or meets a non-finite residual) does: ``"warn"`` applies the last iterate and warns
+    :class:`ConvergenceWarning`, ``"raise"`` raises :class:`SolverNotConverged` without applying it.
+    Statistics of the last implicit tick: ``iterations``, ``residual`` (relative, the recursively
+    updated CG residual), ``converged``; ``failures`` counts the ticks that did not converge.
+    """
+
+    def __init__(self, tolerance: float = 1e-6, max_iterations: int = 500, on_failure: str = "warn"):
+        self.tolerance = tolerance
+        self.max_iterations = max_iterations
+        self.on_failure = on_failure
+        self.iterations = 0  #: CG iterations of the last implicit tick
+        self.residual = 0.0  #: relative residual reached by the last implicit tick
+        self.converged = True  #: whether the last implicit tick reached the tolerance
+        self.failures = 0  #: implicit ticks that did not converge, in total
+        self._tree = None
+        self._fields = None
+        self._kernels = None
+        self._kernels_for = None  # the StageKernels (generator set) the kernels were built for
+
+    # -- settings ----------------------------------------------------------------------------------
+    @property
+    def tolerance(self) -> float:
+        return self._tolerance
+
+    @tolerance.setter
+    def tolerance(self, value: float) -> None:
+        tol = _checks.scalar(value, "tolerance")
+        if not 0.0 < tol < 1.0:
+            raise ValueError(f"tolerance must be in (0, 1), got {tol}")
+        self._tolerance = tol
+
+    @property
+    def max_iterations(self) -> int:
+        return self._max_iterations
+
+    @max_iterations.setter
+    def max_iterations(self, value: int) -> None:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TypeError(f"max_iterations must be an int, got {type(value).__name__}")
+        if value < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {value}")
+        self._max_iterations = value
+
+    @property
+    def on_failure(self) -> str:
+        return self._on_failure
+
+    @on_failure.setter
+    def on_failure(self, value: str) -> None:
+        if value not in ON_FAILURE:
+            raise ValueError(f"on_failure must be one of {ON_FAILURE}, got {value!r}")
+        self._on_failure = value
+
+    # -- lifetime ----------------------------------------------------------------------------------
+    def destroy(self) -> None:
+        """Free the scratch fields (``World.close`` calls this)."""
+        if self._tree is not None:
+            self._tree.destroy()
+        self._tree = self._fields = self._kernels = self._kernels_for = None
+
+    def _allocate(self, state) -> None:
+        real, dim, cap = state.real, state.dim, state.capacity
+        fb = ti.FieldsBuilder()
+        f = _SolverFields()
+        f.dv, f.r, f.z, f.p, f.q = (ti.Vector.field(dim, real) for _ in range(5))
+        f.precond = ti.Matrix.field(dim, dim, real)
+        f.w_a, f.w_b = ti.field(real), ti.field(real)
+        fb.dense(ti.i, cap).place(f.dv, f.r, f.z, f.p, f.q, f.precond, f.w_a, f.w_b)
+        f.part_a, f.part_b = ti.field(real), ti.field(real)
+        fb.dense(ti.i, (cap + BLOCK - 1) // BLOCK).place(f.part_a, f.part_b)
+        f.rz, f.rr, f.bb, f.alpha, f.beta = (ti.field(real) for _ in range(5))
+        fb.place(f.rz, f.rr, f.bb, f.alpha, f.beta)
+        self._tree = fb.finalize()
+        self._fields = f
+
+    def _kernels_of(self, world, k):
+        if self._fields is None:
+            self._allocate(world._state)
+        if self._kernels_for is not k:
+            self._kernels = _CGKernels(world._state, tuple(world._generators), self._fields)
+            self._kernels_for = k
+        return self._kernels
+
+    # -- one tick ----------------------------------------------------------------------------------
+    def step(self, world, k, n: int, dt: float, damp: float) -> None:
+        """Solve the tick's system by CG and apply it (see the module docstring)."""
+        kern = self._kernels_of(world, k)
+        b_norm = kern.setup(n, dt)
+        iterations, residual = 0, 0.0
+        if not math.isfinite(b_norm):
+            residual = math.nan
+        elif b_norm > 0:
+            residual = 1.0
+            while iterations < self._max_iterations and residual > self._tolerance:
+                residual = kern.iterate(n, dt * dt)
+                iterations += 1
+                if not math.isfinite(residual):
+                    break
+        converged = residual <= self._tolerance  # False for NaN
+        self.iterations, self.residual, self.converged = iterations, residual, converged
+        if not converged:
+            self.failures += 1
+            if self._on_failure == "raise":
+                raise SolverNotConverged(iterations, residual, self._tolerance)
+        kern.apply(n, dt, damp)
+        if not converged:
+            warnings.warn(f"implicit_euler: CG stopped at relative residual {residual:.3g} after {iterations} "
+                          f"iterations (tolerance {self._tolerance:.3g}) at tick {world.ticks}; the tick "
+                          "used the last iterate", ConvergenceWarning, stacklevel=4)
+
+
+class _SolverFields:
+    """Scratch fields of the CG solve (one SNode tree): dv (solution), r (residual), z (preconditioned
+    residual), p (search direction), q (A p; the velocity copy during set-up), precond (inverse
+    diagonal blocks), w_a/w_b (per-particle dot-product terms), part_a/part_b (block sums), and the
+    0-d scalars rz = r.z, rr = r.r, bb = b.b, alpha, beta."""
+
+
+class _CGKernels:
+    """The three kernels of an implicit tick, specialised for one world's generators: ``setup``
+    (right-hand side, preconditioner, first direction), ``iterate`` (one CG iteration; returns the
+    relative residual) and ``apply`` (the velocity and position update)."""
+
+    def __init__(self, state, generators: tuple, f: _SolverFields):
+        real, dim = state.real, state.dim
+        x, v, inv_mass, gravity = state.x, state.v, state.inv_mass, state.gravity
+        implicit = tuple(g for g in generators if hasattr(g, "jacobian_apply"))
+
+        @ti.func
+        def stiffness_apply(i, dx: ti.template()):
+            """(K dx)_i over the implicit generators, at the positions of row 0."""
+            kp = ti.Vector.zero(real, dim)
+            for gen in ti.static(implicit):
+                kp += gen.jacobian_apply(i, dx, 0)
+            return kp
+
+        @ti.func
+        def block_sums(n):
+            """Deterministic sums of w_a and w_b: per block in index order, into part_a/part_b."""
+            for b in range((n + BLOCK - 1) // BLOCK):
+                sa = ti.cast(0.0, real)
+                sb = ti.cast(0.0, real)
+                for i in range(b * BLOCK, ti.min(n, (b + 1) * BLOCK)):
+                    sa += f.w_a[i]
+                    sb += f.w_b[i]
+                f.part_a[b] = sa
+                f.part_b[b] = sb
+
+        @ti.func
+        def total(n, part: ti.template()):
+            """Sum of the block sums in index order (call from a one-iteration loop: one thread)."""
+            s = ti.cast(0.0, real)
+            for b in range((n + BLOCK - 1) // BLOCK):
+                s += part[b]
+            return s
+
+        @ti.kernel
+        def setup(n: ti.i32, h: real) -> real:
+            """b = h (F0 + h K v0) (zero on fixed particles), dv = 0, r = b, z = p = P^-1 r; returns |b|."""
+            for i in range(n):
+                f.q[i] = v[0, i]
+                f.dv[i] = ti.Vector.zero(real, dim)
+            for i in range(n):
+                b = ti.Vector.zero(real, dim)
+                pinv = ti.Matrix.identity(real, dim)
+                if inv_mass[i] > 0:
+                    m = 1.0 / inv_mass[i]
+                    force = m * gravity[None]
+                    for gen in ti.static(generators):
+                        force += gen.force(i, x[0, i], v[0, i], 0)
+                    b = h * (force + h * stiffness_apply(i, f.q))
+                    diag = m * ti.Matrix.identity(real, dim)
+                    for gen in ti.static(implicit):
+                        diag -= h * h * gen.jacobian_diagonal(i, 0)
+                    pinv = diag.inverse()
+                z = pinv @ b
+                f.precond[i] = pinv
+                f.r[i] = b
+                f.z[i] = z
+                f.p[i] = z
+                f.w_a[i] = b.dot(z)
+                f.w_b[i] = b.dot(b)
+            block_sums(n)
+            for _ in range(1):
+                f.rz[None] = total(n, f.part_a)
+                f.bb[None] = total(n, f.part_b)
+                f.rr[None] = f.bb[None]
+            return ti.sqrt(f.bb[None])
+
+        @ti.kernel
+        def iterate(n: ti.i32, h2: real) -> real:
+            """One preconditioned CG iteration; returns |r| / |b| after it."""
+            for i in range(n):
+                ap = f.p[i]  # identity rows of fixed particles (p is zero there)
+                if inv_mass[i] > 0:
+                    ap = f.p[i] / inv_mass[i] - h2 * stiffness_apply(i, f.p)
+                f.q[i] = ap
+                f.w_a[i] = f.p[i].dot(ap)
+                f.w_b[i] = 0.0
+            block_sums(n)
+            for _ in range(1):
+                pq = total(n, f.part_a)
+                # p.Ap > 0 for p != 0 (A is SPD); otherwise stop moving and let the residual report it
+                f.alpha[None] = f.rz[None] / pq if pq > 0 else 0.0
+            for i in range(n):
+                alpha = f.alpha[None]
+                f.dv[i] += alpha * f.p[i]
+                r = f.r[i] - alpha * f.q[i]
+                z = f.precond[i] @ r
+                f.r[i] = r
+                f.z[i] = z
+                f.w_a[i] = r.dot(z)
+                f.w_b[i] = r.dot(r)
+            block_sums(n)
+            for _ in range(1):
+                rz = total(n, f.part_a)
+                f.beta[None] = rz / f.rz[None] if f.rz[None] > 0 else 0.0
+                f.rz[None] = rz
+                f.rr[None] = total(n, f.part_b)
+            for i in range(n):
+                f.p[i] = f.z[i] + f.beta[None] * f.p[i]
+            return ti.sqrt(f.rr[None] / f.bb[None])
+
+        @ti.kernel
+        def apply(n: ti.i32, h: real, damp: real):
+            """v1 = v0 + dv, x += h v1, v = damp v1 (fixed particles stay)."""
+            for i in range(n):
+                if inv_mass[i] > 0:
+                    v1 = v[0, i] + f.dv[i]
+                    x[0, i] += h * v1
+                    v[0, i] = damp * v1
+
+        self.setup, self.iterate, self.apply = setup, iterate, apply
+
+
+class ImplicitEuler(Integrator):
+    """Linearised backward Euler (Baraff-Witkin) with springs implicit, solved matrix-free by CG;
+    settings and statistics in ``World.solver`` (see :mod:`taichi_quantum.implicit`)."""
+    name, order, force_evals = "implicit_euler", 1, 1
+
+    def step(self, world, k, n, dt, damp):
+        world.solver.step(world, k, n, dt, damp)
