@@ -73,6 +73,17 @@ class ParticleState:
                 out[i, d] = row[0, i][d]
 
     @ti.kernel
+    def first_above_kinetic(self, n: ti.i32, bound: float) -> ti.i32:
+        """Lowest index of a movable particle whose kinetic energy ``|v|^2 / (2 w)`` exceeds
+        ``bound``, n if none (an integer ``atomic_min``: the same answer on every thread count)."""
+        first = n
+        for i in range(n):
+            w = self.inv_mass[i]
+            if w > 0 and 0.5 * self.v[0, i].dot(self.v[0, i]) > bound * w:
+                ti.atomic_min(first, i)
+        return first
+
+    @ti.kernel
     def read_render(self, n: ti.i32, out: ti.types.ndarray()):
         for i in range(n):
             for d in ti.static(range(self.dim)):

@@ -474,11 +474,15 @@ class World:
 
     @energy_growth_limit.setter
     def energy_growth_limit(self, value: float) -> None:
+        self._energy_growth_limit = self._check_growth_limit(value)
+
+    @staticmethod
+    def _check_growth_limit(value) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
             raise TypeError(f"energy_growth_limit must be a real number, got {type(value).__name__}")
         if math.isnan(value) or value <= 1:
             raise ValueError(f"energy_growth_limit must be > 1 (math.inf disables it), got {value}")
-        self._energy_growth_limit = float(value)
+        return float(value)
 
     @property
     def energy_reference(self) -> float | None:

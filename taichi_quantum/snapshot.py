@@ -1,0 +1,341 @@
+"""Snapshots: the full state of a :class:`~taichi_quantum.World` in one portable ``.npz`` file.
+
+``world.save(path)`` writes, and ``tq.World.load(path)`` rebuilds, everything a tick reads:
+
+* the particles: row 0 of ``x``, ``v`` and ``a`` in the world's precision (``a`` is the acceleration
+  cache of Verlet/leapfrog), the render positions, and the host copies of inverse mass and charge;
+* every force generator, in registration order (the order of the force sum), with its parameters;
+* the settings (integrator and its solver settings, gravity and its switch, damping, ``delta``,
+  ``max_ticks_per_frame``, ``check_every``, the divergence bound) and the clock: ``time`` and
+  ``tick_time`` as exact fractions (numerator/denominator strings), ``ticks``, ``dropped_time``,
+  the acceleration-cache flag and leapfrog's velocity lead.
+
+Scalars go into one JSON string (``meta``; Python writes floats with the shortest repr that reads
+back to the same double), arrays into their own members. Nothing is pickled: files are read with
+``allow_pickle=False``. A world restored on the same arch and precision continues bitwise
+identically to the original. Loading checks the whole file before it creates any Taichi field and
+raises ``ValueError`` for anything corrupt, truncated or inconsistent, so a failed load changes
+nothing and leaks nothing.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import zipfile
+from fractions import Fraction
+
+import numpy as np
+
+from .forces import Drag, FixedMagnetism, FixedSpring, Magnetism, Spring
+from .implicit import ImplicitSolver
+from .runtime import RUNTIME, require_init
+
+FORMAT = "taichi_quantum.snapshot"
+VERSION = 1
+
+#: Generator type -> (class, its constructor parameters with kind "ids" (int64 array), "array"
+#: (float64 array) or "scalar" (float)). Each parameter is read back through the public property of
+#: the same name, which returns the exact float64 values the generator uploads.
+_GENERATORS = {
+    "Drag": (Drag, (("ids", "ids"), ("k1", "array"), ("k2", "array"))),
+    "Spring": (Spring, (("pairs", "ids"), ("stiffness", "array"), ("rest_length", "array"))),
+    "FixedSpring": (FixedSpring, (("ids", "ids"), ("anchors", "array"), ("stiffness", "array"),
+                                  ("rest_length", "array"))),
+    "Magnetism": (Magnetism, (("ids", "ids"), ("k", "scalar"), ("eps", "scalar"))),
+    "FixedMagnetism": (FixedMagnetism, (("ids", "ids"), ("position", "array"), ("charge", "scalar"),
+                                        ("k", "scalar"), ("eps", "scalar"))),
+}
+
+
+def _fraction_text(value: Fraction) -> str:
+    return f"{value.numerator}/{value.denominator}"
+
+
+def _check_path(path) -> str:
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
+    return os.fspath(path)
+
+
+#: The implicit solver's (``World.solver``) settings, then its last-tick statistics (restored too,
+#: so a restored world reads the same numbers before its next tick).
+_SOLVER_SETTINGS = ("tolerance", "max_iterations", "on_failure")
+_SOLVER_STATS = ("iterations", "residual", "converged", "failures")
+
+
+def _integrator_settings(world) -> dict:
+    """Integrator settings besides its name: those of the implicit solver, ``World.solver``."""
+    return {name: getattr(world.solver, name) for name in _SOLVER_SETTINGS + _SOLVER_STATS}
+
+
+def _check_integrator_settings(settings: dict) -> None:
+    """Raise ValueError/TypeError unless ``settings`` could have come from :func:`_integrator_settings`
+    (the settings are checked by a throw-away solver's own setters, which allocate nothing)."""
+    unknown = sorted(set(settings) - set(_SOLVER_SETTINGS + _SOLVER_STATS))
+    if unknown:
+        raise ValueError(f"unknown integrator settings {unknown} (this version has "
+                         f"{sorted(_SOLVER_SETTINGS + _SOLVER_STATS)})")
+    ImplicitSolver(**{k: v for k, v in settings.items() if k in _SOLVER_SETTINGS})
+    kinds = {"iterations": (int,), "residual": (int, float), "converged": (bool,), "failures": (int,)}
+    for name, allowed in kinds.items():
+        value = settings.get(name, allowed[0]())
+        if isinstance(value, bool) != (allowed == (bool,)) or not isinstance(value, allowed):
+            raise TypeError(f"solver statistic {name!r} must be a {allowed[-1].__name__}, got {value!r}")
+
+
+def _set_integrator_settings(world, settings: dict) -> None:
+    """Restore what :func:`_integrator_settings` saved (checked by :func:`_check_integrator_settings`)."""
+    for name, value in settings.items():
+        setattr(world.solver, name, float(value) if name == "residual" else value)
+
+
+def save(world, path) -> None:
+    """Write ``world``'s full state to ``path`` (an ``.npz`` file, written exactly under that name).
+
+    The file is written to a temporary name in the same folder and renamed at the end, so an
+    interrupted save never leaves a half-written snapshot under ``path``.
+    """
+    world._check_alive()
+    path = _check_path(path)
+    n, state = world.count, world._state
+    arrays = {}
+    for name, row in (("x", state.x), ("v", state.v), ("a", state.a)):
+        out = np.empty((n, world.dim), dtype=world._np_real)
+        if n:
+            state.read(n, row, out)
+        arrays[name] = out
+    arrays["render"] = world.render_positions()
+    arrays["inv_mass"] = world._inv_mass[:n].copy()
+    arrays["charge"] = world._charge[:n].copy()
+    kinds = []
+    for index, gen in enumerate(world._generators):
+        kind = type(gen).__name__
+        if kind not in _GENERATORS or type(gen) is not _GENERATORS[kind][0]:
+            raise TypeError(f"cannot save generator {index} of type {kind}: snapshots know only "
+                            f"{', '.join(_GENERATORS)}")
+        kinds.append(kind)
+        for param, how in _GENERATORS[kind][1]:
+            value = getattr(gen, param)
+            arrays[f"gen{index}.{param}"] = np.asarray(value, dtype=np.int64 if how == "ids" else np.float64)
+    meta = {
+        "format": FORMAT, "version": VERSION,
+        "precision": RUNTIME.precision, "arch": RUNTIME.arch,
+        "capacity": world.capacity, "dim": world.dim, "count": n,
+        "integrator": world.integrator, "integrator_settings": _integrator_settings(world),
+        "gravity": [float(g) for g in world._gravity], "gravity_enabled": world._gravity_enabled,
+        "damping": world._damping, "delta": world._delta,
+        "max_ticks_per_frame": world.max_ticks_per_frame, "check_every": world.check_every,
+        "energy_growth_limit": world.energy_growth_limit, "energy_reference": world._energy_reference,
+        "time": _fraction_text(world._time), "tick_time": _fraction_text(world._tick_time),
+        "ticks": world.ticks, "dropped_time": world.dropped_time,
+        "acc_valid": world._acc_valid, "lead": world._lead,
+        "generators": kinds,
+    }
+    arrays["meta"] = np.array(json.dumps(meta))
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".snapshot-", suffix=".npz", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+class _Reader:
+    """The checked contents of a snapshot file (NumPy only: no Taichi field is touched)."""
+
+    def __init__(self, path: str):
+        self.path = path
+        try:
+            archive = np.load(path, allow_pickle=False)
+        except FileNotFoundError:
+            raise
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+            self.unreadable(err)
+        if not isinstance(archive, np.lib.npyio.NpzFile):
+            self.fail("it is a single .npy array, not an .npz snapshot")
+        try:
+            with archive:
+                # Read every member now: a truncated or corrupt member fails here, inside the try.
+                self.arrays = {name: archive[name] for name in archive.files}
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, NotImplementedError) as err:
+            self.unreadable(err)
+        meta = self.arrays.get("meta")
+        if meta is None or meta.dtype.kind != "U" or meta.ndim != 0:
+            self.fail("it has no text 'meta' member (not a taichi_quantum snapshot)")
+        try:
+            self.meta = json.loads(str(meta))
+        except ValueError as err:
+            self.fail(f"its 'meta' member is not valid JSON ({err})")
+        if not isinstance(self.meta, dict) or self.meta.get("format") != FORMAT:
+            self.fail(f"its format tag is not {FORMAT!r}")
+        if self.meta.get("version") != VERSION:
+            self.fail(f"it has format version {self.meta.get('version')!r}; this version reads {VERSION}")
+
+    def unreadable(self, err: Exception):
+        raise ValueError(f"snapshot {self.path}: not a readable taichi_quantum snapshot, the file is "
+                         f"corrupt, truncated or of another kind ({type(err).__name__}: {err})") from None
+
+    def fail(self, why: str):
+        raise ValueError(f"snapshot {self.path}: {why}")
+
+    def value(self, key: str, kinds: tuple, check=None):
+        """Meta entry ``key`` of one of the Python types ``kinds`` (bool only if listed), passing
+        ``check`` if given."""
+        if key not in self.meta:
+            self.fail(f"'{key}' is missing")
+        value = self.meta[key]
+        if (isinstance(value, bool) and bool not in kinds) or not isinstance(value, kinds):
+            self.fail(f"'{key}' has the wrong type ({type(value).__name__})")
+        if check is not None and not check(value):
+            self.fail(f"'{key}' has an invalid value {value!r}")
+        return value
+
+    def optional(self, key: str, kinds: tuple, check=None):
+        return None if self.meta.get(key) is None else self.value(key, kinds, check)
+
+    def fraction(self, key: str) -> Fraction:
+        """An exact, non-negative fraction written as 'numerator/denominator'."""
+        text = self.value(key, (str,))
+        try:
+            num, den = text.split("/")
+            value = Fraction(int(num), int(den))
+        except (ValueError, ZeroDivisionError):
+            self.fail(f"'{key}' is not an exact fraction 'numerator/denominator': {text!r}")
+        if value < 0:
+            self.fail(f"'{key}' is negative: {text}")
+        return value
+
+    def array(self, key: str, dtype, shape: tuple | None = None) -> np.ndarray:
+        """Member ``key`` of exactly ``dtype`` and, if given, ``shape`` (-1 matches any length)."""
+        if key not in self.arrays:
+            self.fail(f"array '{key}' is missing")
+        arr = self.arrays[key]
+        if arr.dtype != np.dtype(dtype):
+            self.fail(f"array '{key}' has dtype {arr.dtype}, expected {np.dtype(dtype)}")
+        if shape is not None and (arr.ndim != len(shape) or
+                                  any(want not in (-1, got) for want, got in zip(shape, arr.shape))):
+            self.fail(f"array '{key}' has shape {arr.shape}, expected {shape}")
+        return arr
+
+
+def _finite(value) -> bool:
+    return math.isfinite(value)
+
+
+def _read_generators(r: _Reader, count: int) -> list:
+    """The generators of the snapshot, made (and so checked) by their own constructors, unbound."""
+    generators = []
+    for index, kind in enumerate(r.value("generators", (list,))):
+        if not isinstance(kind, str) or kind not in _GENERATORS:
+            r.fail(f"generator {index} has unknown type {kind!r}")
+        cls, params = _GENERATORS[kind]
+        kwargs = {}
+        for param, how in params:
+            key = f"gen{index}.{param}"
+            if how == "ids":
+                arr = r.array(key, np.int64, (-1,) if param == "ids" else (-1, 2))
+                if arr.size and (arr.min() < 0 or arr.max() >= count):
+                    r.fail(f"generator {index} ({kind}) names particles outside 0..{count - 1}")
+            else:
+                arr = r.array(key, np.float64, () if how == "scalar" else None)
+            kwargs[param] = float(arr) if how == "scalar" else arr
+        try:
+            generators.append(cls(**kwargs))
+        except (TypeError, ValueError) as err:
+            r.fail(f"generator {index} ({kind}) is invalid: {err}")
+    return generators
+
+
+def load(world_class, path):
+    """Rebuild a world from the snapshot at ``path`` (see :meth:`World.load`)."""
+    require_init()
+    path = _check_path(path)
+    r = _Reader(path)
+    precision = r.value("precision", (str,))
+    if precision != RUNTIME.precision:
+        r.fail(f"it was saved with precision {precision!r} but taichi_quantum is initialised with "
+               f"{RUNTIME.precision!r}; call tq.init(precision={precision!r}) before loading it")
+    integer = (int,)
+    dim = r.value("dim", integer, lambda d: d in (2, 3))
+    capacity = r.value("capacity", integer, lambda c: c >= 1)
+    count = r.value("count", integer, lambda c: 0 <= c <= capacity)
+    real = np.dtype(RUNTIME.np_real)
+    particles = {name: r.array(name, real, (count, dim)) for name in ("x", "v", "a")}
+    particles["render"] = r.array("render", np.float32, (count, dim))
+    particles["inv_mass"] = r.array("inv_mass", np.float64, (count,))
+    particles["charge"] = r.array("charge", np.float64, (count,))
+    if not (np.all(np.isfinite(particles["inv_mass"])) and np.all(particles["inv_mass"] >= 0)):
+        r.fail("'inv_mass' must be finite and >= 0")
+    if not np.all(np.isfinite(particles["charge"])):
+        r.fail("'charge' must be finite")
+    if np.any((particles["inv_mass"] == 0) & np.any(particles["v"] != 0, axis=1)):
+        r.fail("a fixed particle (inv_mass 0) has a non-zero velocity")
+
+    gravity = r.value("gravity", (list,))
+    if len(gravity) != dim or not all(isinstance(g, (int, float)) and not isinstance(g, bool) for g in gravity):
+        r.fail(f"'gravity' must be a list of {dim} numbers, got {gravity!r}")
+    number = (int, float)
+    settings = dict(
+        capacity=capacity, dim=dim, integrator=r.value("integrator", (str,)),
+        gravity=np.array(gravity, dtype=np.float64),
+        gravity_enabled=r.value("gravity_enabled", (bool,)),
+        damping=r.value("damping", number), delta=r.optional("delta", number),
+        max_ticks_per_frame=r.value("max_ticks_per_frame", integer),
+        check_every=r.value("check_every", integer))
+    integrator_settings = r.value("integrator_settings", (dict,))
+    try:
+        _check_integrator_settings(integrator_settings)
+        growth_limit = world_class._check_growth_limit(r.value("energy_growth_limit", number))
+    except (TypeError, ValueError) as err:
+        r.fail(str(err))
+    reference = r.optional("energy_reference", number, lambda e: _finite(e) and e > 0)
+    clock = dict(_time=r.fraction("time"), _tick_time=r.fraction("tick_time"),
+                 ticks=r.value("ticks", integer, lambda t: t >= 0),
+                 dropped_time=float(r.value("dropped_time", number, lambda t: _finite(t) and t >= 0)),
+                 _acc_valid=r.value("acc_valid", (bool,)), _lead=float(r.value("lead", number, _finite)),
+                 _energy_reference=None if reference is None else float(reference))
+    generators = _read_generators(r, count)
+
+    # Everything is checked: now build. The World constructor and setters re-check the settings;
+    # any failure from here on closes the half-built world, so nothing leaks.
+    world = None
+    try:
+        world = world_class(**settings)
+        _set_integrator_settings(world, integrator_settings)
+        world.energy_growth_limit = growth_limit
+        _restore_particles(world, **particles)
+        for gen in generators:
+            world.add(gen)
+        for name, value in clock.items():  # last: add() resets the caches these describe
+            setattr(world, name, value)
+    except (TypeError, ValueError) as err:
+        if world is not None:
+            world.close()
+        r.fail(f"its settings are invalid: {err}")
+    except BaseException:
+        if world is not None:
+            world.close()
+        raise
+    return world
+
+
+def _restore_particles(world, x, v, a, render, inv_mass, charge) -> None:
+    """Write the particle rows exactly (whole fields, so no kernel converts anything)."""
+    n, state, real = len(x), world._state, world._np_real
+    shape = (state.capacity, world.dim)
+    for field, rows in ((state.x, x), (state.v, v), (state.a, a)):
+        full = np.zeros((field.shape[0],) + shape, dtype=real)
+        full[0, :n] = rows
+        field.from_numpy(full)
+    full = np.zeros(shape, dtype=np.float32)
+    full[:n] = render
+    state.render.from_numpy(full)
+    for field, host, values in ((state.inv_mass, world._inv_mass, inv_mass), (state.charge, world._charge, charge)):
+        host[:n] = values
+        field.from_numpy(host.astype(real))
+    world._count = n
