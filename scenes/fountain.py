@@ -1,0 +1,140 @@
+"""Scene 1, the fountain (``python -m scenes.fountain``): particles shot out of the mouse pointer
+in an upward cone, explicit Euler as in the course, gravity as a constant acceleration (key g),
+each particle with its own random drag (k1, k2).
+
+The capacity is fixed: every particle exists from the start, parked below the view, and emission
+recycles particles with :meth:`World.respawn` -- first those that left the view, then the oldest.
+"""
+import math
+
+import numpy as np
+
+import taichi_quantum as tq
+
+from . import app
+
+#: Where unused particles wait, far below the view (they are never drawn there).
+PARK = (0.0, -1.0e3)
+
+
+class Fountain(app.Scene):
+    name = "fountain"
+    title = "Fountain"
+    summary = ("a particle fountain coming out of the mouse pointer: random velocities in an upward cone, "
+               "gravity as a constant acceleration, a random drag per particle")
+    controls = (
+        ("mouse", "the fountain follows the pointer"),
+        ("[ / ]", "emission rate / 1.5, x 1.5 (also a slider)"),
+        ("c", "colour by age / by speed"),
+    )
+    default_integrator = "euler"
+    default_particles = 100_000
+    particles_help = "capacity: particles recycled oldest-first"
+    default_size = (800, 600)
+    view_center = (0.0, 3.0)
+    view_height = 6.0
+    background = (0.02, 0.02, 0.05)
+    energy_meaningful = False  # drag and recycling make the energy meaningless here
+    explosion_check = False  # parked particles are far away on purpose
+    script = {"pointer": [[0, 0.5, 0.15], [40, 0.3, 0.2], [100, 0.7, 0.2], [160, 0.5, 0.15]],
+              "keys": [[90, "c"]]}
+
+    speed_range = (5.0, 8.5)  # m/s, launch speed
+    cone = math.radians(14.0)  # half-angle of the launch cone
+    k1_max, k2_max = 0.4, 0.05  # drag coefficients drawn uniformly from [0, max] per particle
+    default_rate = 30_000.0  # particles per second
+    radius_px = 1.6
+
+    def build(self) -> None:
+        n = self.options.particles
+        self.world = tq.World(capacity=n, dim=2, integrator=self.options.integrator, delta=self.options.delta,
+                              damping=1.0, check_every=8)
+        self.ids = self.world.add_particles(np.tile(PARK, (n, 1)))
+        self.drag = self.world.add(tq.Drag(self.ids, k1=self.rng.uniform(0, self.k1_max, n),
+                                           k2=self.rng.uniform(0, self.k2_max, n)))
+        self.painter = app.Painter(n, palette=[(1, 1, 1)],
+                                   gradient=[(1.0, 0.95, 0.7), (1.0, 0.45, 0.1), (0.35, 0.1, 0.45)])
+        self.rate = self.default_rate
+        self.colour_mode = app.COLOUR_AGE
+        self.emitter = self.view.to_world((0.5, 0.15))
+        self.reset()
+
+    def reset(self) -> None:
+        n = len(self.ids)
+        self.world.respawn(self.ids, np.tile(PARK, (n, 1)))
+        self.born = np.full(n, -np.inf)  # -inf: free for emission (never emitted or left the view)
+        self.carry = 0.0
+        self.emitted = 0
+        self.last_ids = np.zeros(0, dtype=np.int64)
+        self.last_xy = np.tile(PARK, (n, 1)).astype(np.float32)
+
+    def handle(self, inp, pointer, over_hud) -> None:
+        if not over_hud:
+            self.emitter = pointer
+        for key in inp.pressed:
+            if key == "c":
+                self.colour_mode = app.COLOUR_SPEED if self.colour_mode == app.COLOUR_AGE else app.COLOUR_AGE
+            elif key == "[":
+                self.rate = max(self.rate / 1.5, 100.0)
+            elif key == "]":
+                self.rate = min(self.rate * 1.5, 1e6)
+
+    def before_simulate(self, frame_dt: float) -> None:
+        self.born[~self.view.contains(self.last_xy, margin=0.02)] = -np.inf
+        want = self.rate * frame_dt + self.carry
+        k = min(int(want), len(self.ids))
+        self.carry = want - k if k < len(self.ids) else 0.0
+        if k == 0:
+            self.last_ids = self.last_ids[:0]
+            return
+        # oldest first, and free ones (-inf) before any living particle
+        ids = np.argpartition(self.born, k - 1)[:k] if k < len(self.ids) else np.arange(k)
+        angle = math.pi / 2 + self.rng.uniform(-self.cone, self.cone, k)
+        speed = self.rng.uniform(*self.speed_range, k)
+        x = self.emitter + self.rng.normal(0.0, 0.01, (k, 2))
+        v = np.stack([np.cos(angle) * speed, np.sin(angle) * speed], axis=1)
+        self.world.respawn(ids, x, v)
+        now = self.world.time
+        self.born[ids] = now
+        self.painter.mark_born(ids.astype(np.int32), x.astype(np.float32), now)
+        self.emitted += k
+        self.last_ids = ids
+
+    def after_simulate(self) -> None:
+        self.last_xy = self.world.render_positions()
+
+    def paint(self, frame_dt: float) -> float:
+        speed_scale = self.speed_range[1]
+        scale = 2.5 if self.colour_mode == app.COLOUR_AGE else speed_scale
+        return self.painter.paint(self.world.render_field, self.world.count, *self.view.origin,
+                                  1.0 / self.view.width, 1.0 / self.view.height, self.colour_mode,
+                                  self.world.time, 1.0 / frame_dt, scale)
+
+    def draw(self, renderer) -> None:
+        renderer.circles(self.painter, self.world.count, self.radius_px)
+
+    @property
+    def alive(self) -> int:
+        return int(np.count_nonzero(self.born > -np.inf))
+
+    def hud(self) -> list:
+        colour = "age" if self.colour_mode == app.COLOUR_AGE else "speed"
+        return [f"emission {self.rate:,.0f} /s ([ ])   in flight {self.alive:,}   colour by {colour} (c)",
+                "keys: g gravity  c colour  [ ] rate  space pause  r reset  p shot  i interp  h HUD  esc quit"]
+
+    def widgets(self, ui) -> None:
+        self.rate = ui.slider_float("emission /s", self.rate, 0.0, 200_000.0)
+        by_speed = ui.checkbox("colour by speed (c)", self.colour_mode == app.COLOUR_SPEED)
+        self.colour_mode = app.COLOUR_SPEED if by_speed else app.COLOUR_AGE
+
+    def stats(self) -> dict:
+        emitted_now = len(self.last_ids)
+        mean = self.last_xy[self.last_ids].mean(axis=0) if emitted_now else (math.nan, math.nan)
+        return {"alive": self.alive, "emitted": self.emitted, "emitted_now": emitted_now,
+                "emit_x": round(float(mean[0]), 5), "emit_y": round(float(mean[1]), 5),
+                "pointer_x": round(float(self.emitter[0]), 5), "pointer_y": round(float(self.emitter[1]), 5),
+                "gravity": int(self.world.gravity_enabled), "rate": self.rate}
+
+
+if __name__ == "__main__":
+    app.main(Fountain)

@@ -1,0 +1,210 @@
+"""Scene 3, the spring network (``python -m scenes.springs``): a cloth-like grid of particle-particle
+springs (structural and shear), hung from fixed-point springs along its top edge; the mouse drags
+the nearest particle with a fixed spring to the pointer. Damping and the spring constants are live
+sliders, and the integrator is switched live (keys 1..N) so explicit Euler can be seen blowing up
+where RK4 holds; a divergence is reported on screen with an offer to reset.
+"""
+import math
+
+import numpy as np
+
+import taichi_quantum as tq
+
+from . import app
+
+FREE, PINNED, DRAGGED = 0, 1, 2
+
+
+def grid_springs(cols: int, rows: int) -> np.ndarray:
+    """Spring pairs of a cols x rows grid (id = row * cols + col): structural and shear."""
+    ids = np.arange(rows * cols).reshape(rows, cols)
+    pairs = [np.stack([ids[:, :-1].ravel(), ids[:, 1:].ravel()], axis=1),      # horizontal
+             np.stack([ids[:-1, :].ravel(), ids[1:, :].ravel()], axis=1),      # vertical
+             np.stack([ids[:-1, :-1].ravel(), ids[1:, 1:].ravel()], axis=1),   # shear \
+             np.stack([ids[:-1, 1:].ravel(), ids[1:, :-1].ravel()], axis=1)]   # shear /
+    return np.concatenate(pairs)
+
+
+def highest_mode(x: np.ndarray, pairs: np.ndarray, iterations: int = 150) -> float:
+    """Largest eigenvalue of the network's stiffness matrix at rest for k = 1 (power iteration):
+    the fastest mode of springs of stiffness k on masses m has omega^2 = k * this / m."""
+    n = np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1, keepdims=True)
+    unit = (x[pairs[:, 0]] - x[pairs[:, 1]]) / np.maximum(n, 1e-12)
+    u = np.random.default_rng(1).normal(size=x.shape)
+    lam = 0.0
+    for _ in range(iterations):
+        u /= np.linalg.norm(u)
+        f = unit * np.sum(unit * (u[pairs[:, 0]] - u[pairs[:, 1]]), axis=1, keepdims=True)
+        y = np.zeros_like(u)
+        np.add.at(y, pairs[:, 0], f)
+        np.add.at(y, pairs[:, 1], -f)
+        lam = float(np.sum(u * y))
+        u = y
+    return lam
+
+
+class Springs(app.Scene):
+    name = "springs"
+    title = "Spring network"
+    summary = ("a cloth of particle-particle springs hung from fixed-point springs; drag it with the mouse, "
+               "change damping and spring constants live, switch integrators live")
+    default_integrator = "rk4"
+    default_particles = 1000
+    particles_help = "number of network particles (rounded to a grid)"
+    default_size = (800, 600)
+    view_center = (0.0, -0.25)
+    view_height = 3.4
+    background = (0.03, 0.035, 0.05)
+    script = {"pointer": [[0, 0.5, 0.2], [10, 0.5, 0.2], [50, 0.85, 0.08], [90, 0.25, 0.3], [100, 0.25, 0.3]],
+              "hold": [["LMB", 10, 100]]}
+
+    mass = 0.02  # kg per particle
+    width = 3.0  # m, the cloth's width
+    top = 1.2  # m, height of the pinned edge
+    default_stiffness, default_pin_stiffness, default_drag_stiffness = 300.0, 1000.0, 100.0
+    default_damping = 0.5
+    radius_px = 2.2
+
+    @classmethod
+    def integrator_keys(cls) -> tuple:
+        """Keys 1..N pick tq.INTEGRATORS[0..N-1] (the list is read at run time)."""
+        return tuple(tq.INTEGRATORS[:9])
+
+    @classmethod
+    def help_controls(cls) -> tuple:
+        names = ", ".join(f"{i + 1} {name}" for i, name in enumerate(cls.integrator_keys()))
+        return (("LMB drag", "pull the nearest particle with a spring to the pointer"),
+                (f"1-{len(cls.integrator_keys())}", f"integrator: {names}"),
+                ("[ / ]", "spring stiffness / 1.25, x 1.25 (also sliders: network, pins, mouse)"),
+                (", / .", "damping: keep less / more velocity per second (also a slider)"))
+
+    def build(self) -> None:
+        n = self.options.particles
+        cols = max(2, round(math.sqrt(n * 1.3)))
+        rows = max(2, n // cols)
+        self.cols, self.rows = cols, rows
+        h = self.width / (cols - 1)
+        col, row = np.meshgrid(np.arange(cols), np.arange(rows))
+        self.x0 = np.stack([-self.width / 2 + col.ravel() * h, self.top - row.ravel() * h], axis=1)
+        self.world = tq.World(capacity=rows * cols, dim=2, integrator=self.options.integrator,
+                              delta=self.options.delta, damping=self.default_damping, check_every=4)
+        self.ids = self.world.add_particles(self.x0, masses=self.mass)
+        pairs = grid_springs(cols, rows)
+        self.network = self.world.add(tq.Spring(pairs, stiffness=self.default_stiffness))
+        pins = np.unique(np.r_[np.arange(0, cols, max(1, (cols - 1) // 6)), cols - 1])
+        self.pins = self.world.add(tq.FixedSpring(pins, anchors=self.x0[pins], stiffness=self.default_pin_stiffness))
+        self.mouse = self.world.add(tq.FixedSpring([0], anchors=self.x0[:1], stiffness=0.0))
+        self.painter = app.Painter(rows * cols, palette=[(0.75, 0.85, 1.0), (1.0, 0.85, 0.2), (0.3, 1.0, 0.45)],
+                                   gradient=[(0, 0, 0)] * 3, n_lines=len(pairs))
+        self.painter.lines.from_numpy(pairs.reshape(-1).astype(np.int32))
+        self.kinds = np.full(rows * cols, FREE, dtype=np.int32)
+        self.kinds[pins] = PINNED
+        self.painter.kind.from_numpy(self.kinds)
+        self.lambda_unit = highest_mode(self.x0, pairs)
+        self.stiffness, self.pin_stiffness = self.default_stiffness, self.default_pin_stiffness
+        self.drag_stiffness = self.default_drag_stiffness
+        self.dragged = -1
+
+    def reset(self) -> None:
+        self.release()
+        self.world.respawn(self.ids, self.x0, np.zeros_like(self.x0))
+
+    # -- dragging ------------------------------------------------------------------------------------
+    def grab(self, pointer: np.ndarray) -> None:
+        x = self.world.render_positions()
+        self.dragged = int(np.argmin(np.sum((x - pointer) ** 2, axis=1)))
+        self.mouse.ids = [self.dragged]
+        self.mouse.anchors = [pointer]
+        self.mouse.stiffness = self.drag_stiffness
+        self.painter.kind[self.dragged] = DRAGGED
+
+    def release(self) -> None:
+        if self.dragged >= 0:
+            self.mouse.stiffness = 0.0
+            self.painter.kind[self.dragged] = int(self.kinds[self.dragged])
+            self.dragged = -1
+
+    def set_stiffness(self, network=None, pins=None, drag=None) -> None:
+        if network is not None and network != self.stiffness:
+            self.stiffness = network
+            self.network.stiffness = network
+        if pins is not None and pins != self.pin_stiffness:
+            self.pin_stiffness = pins
+            self.pins.stiffness = pins
+        if drag is not None and drag != self.drag_stiffness:
+            self.drag_stiffness = drag
+            if self.dragged >= 0:
+                self.mouse.stiffness = drag
+
+    def handle(self, inp, pointer, over_hud) -> None:
+        keys = self.integrator_keys()
+        for key in inp.pressed:
+            if key == "LMB" and not over_hud and self.world.count:
+                self.grab(pointer)
+            elif key.isdigit() and 1 <= int(key) <= len(keys):
+                self.world.integrator = keys[int(key) - 1]
+            elif key == "[":
+                self.set_stiffness(network=max(1.0, self.stiffness / 1.25))
+            elif key == "]":
+                self.set_stiffness(network=min(1e5, self.stiffness * 1.25))
+            elif key == ",":
+                self.world.damping = max(0.0, self.world.damping - 0.1)
+            elif key == ".":
+                self.world.damping = min(1.0, self.world.damping + 0.1)
+        if self.dragged >= 0:
+            if "LMB" in inp.held:
+                if not np.array_equal(self.mouse.anchors[0], pointer):
+                    self.mouse.anchors = [pointer]
+            else:
+                self.release()
+
+    # -- drawing -------------------------------------------------------------------------------------
+    def draw(self, renderer) -> None:
+        renderer.lines(self.painter, (0.35, 0.45, 0.65), 1.0)
+        renderer.circles(self.painter, self.world.count, self.radius_px)
+
+    def z(self) -> float | None:
+        """omega_max * delta of the network, its pins and the mouse spring (Weyl's bound adds them)."""
+        if self.world.delta is None:
+            return None
+        drag = self.drag_stiffness if self.dragged >= 0 else 0.0
+        omega2 = (self.stiffness * self.lambda_unit + self.pin_stiffness + drag) / self.mass
+        return math.sqrt(omega2) * self.world.delta
+
+    def hud(self) -> list:
+        keys = self.integrator_keys()
+        limit = tq.STABILITY_LIMIT.get(self.world.integrator) if hasattr(tq, "STABILITY_LIMIT") else None
+        z = self.z()
+        stab = ""
+        if z is not None and limit is not None:
+            stab = f"   z = w_max dt = {z:.2f} ({'stable' if z <= limit else 'UNSTABLE'}: limit {limit:.3g})"
+        return [f"keys 1-{len(keys)}: " + "  ".join(f"{i + 1} {k}" for i, k in enumerate(keys)),
+                f"stiffness {self.stiffness:.0f} N/m ([ ])  pins {self.pin_stiffness:.0f}  mouse {self.drag_stiffness:.0f}"
+                + stab,
+                f"damping {self.world.damping:.2f} (, .)   grid {self.cols} x {self.rows}   "
+                + (f"dragging particle {self.dragged}" if self.dragged >= 0 else "LMB: drag a particle")]
+
+    def widgets(self, ui) -> None:
+        self.set_stiffness(network=ui.slider_float("springs N/m", self.stiffness, 1.0, 3000.0),
+                           pins=ui.slider_float("pins N/m", self.pin_stiffness, 1.0, 5000.0),
+                           drag=ui.slider_float("mouse N/m", self.drag_stiffness, 1.0, 500.0))
+        damping = ui.slider_float("damping", self.world.damping, 0.0, 1.0)
+        if damping != self.world.damping:
+            self.world.damping = damping
+        for i, name in enumerate(self.integrator_keys()):
+            if ui.button(f"{i + 1} {name}{' *' if name == self.world.integrator else ''}"):
+                self.world.integrator = name
+
+    def stats(self) -> dict:
+        held = self.dragged >= 0
+        anchor = self.mouse.anchors[0]
+        xd = self.world.positions()[self.dragged] if held else (math.nan, math.nan)
+        return {"integrator": self.world.integrator, "stiffness": self.stiffness, "damping": self.world.damping,
+                "dragged": self.dragged, "anchor_x": round(float(anchor[0]), 5), "anchor_y": round(float(anchor[1]), 5),
+                "dragged_x": round(float(xd[0]), 5), "dragged_y": round(float(xd[1]), 5)}
+
+
+Springs.controls = Springs.help_controls()
+
+if __name__ == "__main__":
+    app.main(Springs)
