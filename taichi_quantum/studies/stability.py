@@ -1,0 +1,177 @@
+"""Linear stability: the measured per-step amplification factor on the oscillator against THEORY.md,
+and the largest stable stiffness of a spring network against the bound from its highest frequency.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+
+import taichi_quantum as tq
+
+#: z = w h of the amplification study (one oscillator per z, all in one world).
+Z_VALUES = tuple(round(0.1 * i, 10) for i in range(1, 31))
+STEP = 0.01  # s; the stiffness of oscillator i is (z_i / STEP)^2 with unit mass
+#: The measurement stops for an oscillator once |log A| passes this (A ~ 1e100 or 1e-100), far from
+#: overflow and underflow of A^2 in float64.
+LOG_LIMIT = 100 * math.log(10)
+#: The stiffness sweep calls a run unstable when the energy passes this multiple of its start value.
+ENERGY_GROWTH = 1e3
+TICK = 1 / 240  # s, the engine's default delta
+
+
+def _log_amplitude(world, w: np.ndarray) -> np.ndarray:
+    """log A with A = sqrt(|x|^2 + |v/w|^2), the oscillator's energy norm."""
+    x, v = world.positions(), world.velocities()
+    with np.errstate(all="ignore"):
+        return np.log(np.hypot(np.linalg.norm(x, axis=1), np.linalg.norm(v, axis=1) / w))
+
+
+def amplification_study(integrators, cfg, progress) -> list[dict]:
+    """Rows ``integrator, z, measured, theory, steps, rel_error``: measured is exp(log(A_n/A_0)/n)
+    over ``cfg.stability_ticks`` steps, or over fewer where A left [1e-100, 1e100] earlier."""
+    z = np.array(Z_VALUES)
+    w = z / STEP
+    count = len(z)
+    x0 = np.tile([1.0, 0.0], (count, 1))  # A_0 = 1
+    rows = []
+    every = 20  # ticks between read-backs (A passes 1e100 after >= 120 steps for every z here)
+    with tq.World(capacity=count, dim=2, gravity_enabled=False, check_every=0) as world:
+        ids = world.add_particles(x0)
+        world.add(tq.FixedSpring(ids, anchors=np.zeros((count, 2)), stiffness=w * w, rest_length=0.0))
+        for name in integrators:
+            world.integrator = name
+            world.respawn(ids, x0)
+            steps_kept = np.zeros(count, dtype=int)
+            log_kept = np.zeros(count)
+            active = np.ones(count, dtype=bool)
+            for chunk in range(cfg.stability_ticks // every):
+                for _ in range(every):
+                    world.tick(STEP)
+                log_a = _log_amplitude(world, w)
+                good = active & np.isfinite(log_a) & (np.abs(log_a) <= LOG_LIMIT)
+                steps_kept[good] = (chunk + 1) * every
+                log_kept[good] = log_a[good]
+                active &= good
+                if not active.any():
+                    break
+            for i in range(count):
+                theory = tq.amplification(name, float(z[i]))
+                measured = math.exp(log_kept[i] / steps_kept[i]) if steps_kept[i] else math.nan
+                rows.append({"integrator": name, "z": float(z[i]), "measured": measured, "theory": theory,
+                             "steps": int(steps_kept[i]), "rel_error": measured / theory - 1})
+            progress.advance(f"amplification {name}")
+    return rows
+
+
+def _grid(side: int, rng: np.random.Generator):
+    """A side x side grid with structural and shear springs, its left column fixed."""
+    gx, gy = np.meshgrid(np.arange(side, dtype=float), np.arange(side, dtype=float))
+    rest_pos = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    index = np.arange(side * side).reshape(side, side)
+    pairs = [(index[i, j], index[i, j + 1]) for i in range(side) for j in range(side - 1)]
+    pairs += [(index[i, j], index[i + 1, j]) for i in range(side - 1) for j in range(side)]
+    pairs += [(index[i, j], index[i + 1, j + 1]) for i in range(side - 1) for j in range(side - 1)]
+    pairs += [(index[i, j + 1], index[i + 1, j]) for i in range(side - 1) for j in range(side - 1)]
+    pairs = np.array(pairs)
+    fixed = index[:, 0]
+    masses = np.ones(side * side)
+    masses[fixed] = math.inf
+    x0 = rest_pos + rng.uniform(-0.01, 0.01, rest_pos.shape)  # small: the linear theory applies
+    x0[fixed] = rest_pos[fixed]
+    return rest_pos, pairs, masses, x0
+
+
+def highest_frequency(rest_pos: np.ndarray, pairs: np.ndarray, masses: np.ndarray, stiffness: float = 1.0) -> float:
+    """Highest normal-mode angular frequency (rad/s) of the network linearised at rest: the
+    stiffness matrix has the block k u u^T per spring (unit direction u; the transverse term
+    vanishes at rest length), restricted to the movable particles."""
+    n, dim = rest_pos.shape
+    big_k = np.zeros((n * dim, n * dim))
+    for a, b in pairs:
+        u = rest_pos[a] - rest_pos[b]
+        block = stiffness * np.outer(u, u) / u.dot(u)
+        for p, q, sign in ((a, a, 1), (b, b, 1), (a, b, -1), (b, a, -1)):
+            big_k[p * dim:(p + 1) * dim, q * dim:(q + 1) * dim] += sign * block
+    movable = np.repeat(np.isfinite(masses), dim)
+    inv_sqrt_m = 1 / np.sqrt(np.repeat(masses, dim)[movable])
+    reduced = big_k[np.ix_(movable, movable)] * np.outer(inv_sqrt_m, inv_sqrt_m)
+    return float(math.sqrt(np.linalg.eigvalsh(reduced).max()))
+
+
+def predicted_z(name: str, ticks: int) -> float:
+    """Largest z whose energy growth over ``ticks`` steps, amplification(z)^(2 ticks), stays within
+    ENERGY_GROWTH (the sweep's criterion applied to the highest mode); inf if none fails up to 100."""
+    def ok(z):
+        return 2 * ticks * math.log(tq.amplification(name, z)) <= math.log(ENERGY_GROWTH)
+    lo, hi = 0.0, 100.0
+    if ok(hi):
+        return math.inf
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+def stiffness_study(integrators, cfg, progress, side: int = 5, seed: int = 7) -> tuple[list[dict], dict]:
+    """For each integrator the largest stiffness (N/m, unit masses, tick TICK) for which the network
+    stays finite with its energy below ENERGY_GROWTH times the start over ``cfg.stiff_ticks`` ticks:
+    a sweep from 1 to 1e10 in steps of ``cfg.stiff_sweep_decades`` decades, then bisection in log k. Returns the rows and the
+    network's description."""
+    rng = np.random.default_rng(seed)
+    rest_pos, pairs, masses, x0 = _grid(side, rng)
+    rest = np.linalg.norm(rest_pos[pairs[:, 0]] - rest_pos[pairs[:, 1]], axis=1)
+    w_per_sqrt_k = highest_frequency(rest_pos, pairs, masses)
+    per_decade = round(1 / cfg.stiff_sweep_decades)
+    sweep = [10 ** (j / per_decade) for j in range(10 * per_decade + 1)]
+    rows = []
+    with tq.World(capacity=len(x0), dim=2, gravity_enabled=False, check_every=0, delta=TICK) as world:
+        ids = world.add_particles(x0, masses=masses)
+        springs = world.add(tq.Spring(pairs, stiffness=1.0, rest_length=rest))
+
+        def stable(k: float) -> bool:
+            springs.stiffness = k
+            world.respawn(ids, x0)
+            e0 = world.energy()["total"]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # e.g. the implicit solver's convergence warnings
+                for _ in range(cfg.stiff_ticks // 20):
+                    for _ in range(20):
+                        world.tick(TICK)
+                    e = world.energy()["total"]
+                    if not (math.isfinite(e) and e <= ENERGY_GROWTH * e0):
+                        return False
+            return True
+
+        for name in integrators:
+            world.integrator = name
+            last_ok, first_bad = None, None
+            for k in sweep:
+                if stable(k):
+                    last_ok = k
+                else:
+                    first_bad = k
+                    break
+            if last_ok is not None and first_bad is not None:
+                lo, hi = math.log(last_ok), math.log(first_bad)
+                for _ in range(cfg.stiff_bisections):
+                    mid = (lo + hi) / 2
+                    lo, hi = (mid, hi) if stable(math.exp(mid)) else (lo, mid)
+                last_ok = math.exp(lo)
+            limit = tq.STABILITY_LIMIT[name]
+            z_pred = predicted_z(name, cfg.stiff_ticks)
+            rows.append({
+                "integrator": name,
+                "k_max_measured": last_ok if last_ok is not None else 0.0,
+                "k_swept_up_to": sweep[-1] if first_bad is None else first_bad,
+                "z_measured": w_per_sqrt_k * math.sqrt(last_ok) * TICK if last_ok else 0.0,
+                "z_limit": limit,
+                "k_bound": (limit / (w_per_sqrt_k * TICK)) ** 2 if math.isfinite(limit) else math.inf,
+                "z_predicted": z_pred,
+                "k_predicted": (z_pred / (w_per_sqrt_k * TICK)) ** 2 if math.isfinite(z_pred) else math.inf,
+            })
+            progress.advance(f"stiffness {name}")
+    network = {"side": side, "springs": len(pairs), "fixed": int(np.sum(~np.isfinite(masses))),
+               "w_per_sqrt_k": w_per_sqrt_k, "tick": TICK, "ticks": cfg.stiff_ticks}
+    return rows, network
