@@ -5,7 +5,6 @@ Checked against physics: the oscillator's order and per-step amplification ``1/s
 every explicit integrator on the same stiff grid, the clamped spring Jacobian against finite
 differences, and bitwise determinism across runs and thread counts.
 """
-import hashlib
 import math
 import subprocess
 import sys
