@@ -39,7 +39,8 @@ def test_convergence_order_on_the_oscillator(make_world, integrator):
 def test_amplification_factor(make_world, integrator, z):
     """|lambda| measured as exp(log(A_n / A_0) / n) with A the energy norm sqrt(x^2 + (v/w)^2)."""
     w = 2.0
-    world, _ = oscillator(make_world, integrator, k=w * w, m=1.0)
+    # growth is what is measured here, so the divergence check is off
+    world, _ = oscillator(make_world, integrator, k=w * w, m=1.0, check_every=0)
     theory = tq.amplification(integrator, z)
     # enough steps for the bounded oscillation of the norm (symplectic schemes) to average out,
     # few enough that a growing or decaying amplitude stays far from overflow and underflow
