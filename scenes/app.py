@@ -179,10 +179,11 @@ class Painter:
 
     @ti.func
     def ramp(self, value):
-        t = ti.min(ti.max(value, 0.0), 1.0) * 2.0
+        """The three-stop gradient at value in [0, 1] (f32 throughout, whatever the default real)."""
+        t = ti.min(ti.max(ti.cast(value, ti.f32), ti.f32(0.0)), ti.f32(1.0)) * ti.f32(2.0)
         c = self.gradient[0] + (self.gradient[1] - self.gradient[0]) * t
-        if t > 1.0:
-            c = self.gradient[1] + (self.gradient[2] - self.gradient[1]) * (t - 1.0)
+        if t > 1:
+            c = self.gradient[1] + (self.gradient[2] - self.gradient[1]) * (t - ti.f32(1.0))
         return c
 
     @ti.kernel
@@ -190,7 +191,7 @@ class Painter:
               mode: ti.i32, now: ti.f32, inv_dt: ti.f32, scale: ti.f32) -> ti.f32:
         """Fill pos/colour; return the largest distance of a particle from the view centre in view
         sizes (1e6 for a non-finite one), for the scene's explosion check."""
-        extent = 0.0
+        extent = ti.f32(0.0)
         for i in range(self.capacity):
             if i < n:
                 p = src[i]
@@ -203,12 +204,12 @@ class Painter:
                 else:
                     self.colour[i] = self.ramp((p - self.prev[i]).norm() * inv_dt / scale)
                 self.prev[i] = p
-                d = ti.max(ti.abs(u.x - 0.5), ti.abs(u.y - 0.5))
-                if not d < 1e6:  # also true for NaN
-                    d = 1e6
+                d = ti.max(ti.abs(u.x - ti.f32(0.5)), ti.abs(u.y - ti.f32(0.5)))
+                if not d < ti.f32(1e6):  # also true for NaN
+                    d = ti.f32(1e6)
                 ti.atomic_max(extent, d)
             else:
-                self.pos[i] = ti.Vector([-10.0, -10.0])
+                self.pos[i] = ti.Vector([-10.0, -10.0], ti.f32)
         return extent
 
     @ti.kernel
@@ -649,7 +650,9 @@ class App:
                "ticks": self.ticks if not self.paused else 0, "total_ticks": w.ticks, "count": w.count,
                "kinetic": e.get("kinetic", ""), "potential": e.get("potential", ""), "energy": e.get("total", ""),
                "sim_ms": round(sim_ms, 3), "draw_ms": round(draw_ms, 3), "wall_ms": round(wall_dt * 1e3, 3),
-               "diverged": int(self.alert is not None), "image": os.path.basename(path) if path else ""}
+               "gravity": int(w.gravity_enabled), "interpolated": int(w.delta is not None),
+               "paused": int(self.paused), "diverged": int(self.alert is not None),
+               "image": os.path.basename(path) if path else ""}
         row.update(self.scene.stats())
         self.rows.append(row)
         if self._stats_file is None and self.args.log:
@@ -795,6 +798,31 @@ def parse_args(scene_cls, argv=None) -> argparse.Namespace:
     return args
 
 
+def options_from(args) -> Options:
+    return Options(particles=args.particles, integrator=args.integrator, delta=args.delta, seed=args.seed,
+                   size=args.size)
+
+
+def script_from(args, scene_cls) -> ScriptedInput | None:
+    """--script if given, else the scene's default script off screen, else none (live input only)."""
+    if args.script_data is not None:
+        return ScriptedInput(args.script_data)
+    return ScriptedInput(scene_cls.script) if args.offscreen else None
+
+
+def write_outputs(app: App) -> dict:
+    """Off screen: the stats CSV and the summary JSON next to the frames; returns the summary."""
+    out, name = app.args.out, app.scene.name
+    with open(os.path.join(out, f"{name}_stats.csv"), "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(app.rows[0]))
+        writer.writeheader()
+        writer.writerows(app.rows)
+    summary = app.summary()
+    with open(os.path.join(out, f"{name}_summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=2)
+    return summary
+
+
 def run(scene_cls, argv=None, init: bool = True) -> int:
     """Run a scene from command-line arguments; returns the exit status.
 
@@ -803,13 +831,7 @@ def run(scene_cls, argv=None, init: bool = True) -> int:
     args = parse_args(scene_cls, argv)
     if init:
         tq.init(arch=args.arch, precision=args.precision, threads=args.threads)
-    opts = Options(particles=args.particles, integrator=args.integrator, delta=args.delta, seed=args.seed,
-                   size=args.size)
-    script = None
-    if args.script_data is not None:
-        script = ScriptedInput(args.script_data)
-    elif args.offscreen:
-        script = ScriptedInput(scene_cls.script)
+    script = script_from(args, scene_cls)
     try:
         renderer = make_renderer(args.renderer, scene_cls.title, args.size, args.offscreen)
     except RuntimeError as err:
@@ -817,20 +839,14 @@ def run(scene_cls, argv=None, init: bool = True) -> int:
         return 1
     scene = app = None
     try:
-        scene = scene_cls(opts)
+        scene = scene_cls(options_from(args))
         app = App(scene, renderer, args, script)
         status = app.run()
         if args.offscreen:
-            stats = os.path.join(args.out, f"{scene.name}_stats.csv")
-            with open(stats, "w", newline="") as fh:
-                writer = csv.DictWriter(fh, fieldnames=list(app.rows[0]))
-                writer.writeheader()
-                writer.writerows(app.rows)
-            summary = app.summary()
-            with open(os.path.join(args.out, f"{scene.name}_summary.json"), "w") as fh:
-                json.dump(summary, fh, indent=2)
+            summary = write_outputs(app)
             fps = f"{summary['fps']:.1f} fps" if summary["fps"] else "fps n/a"
-            print(f"{scene.name}: {app.frame} frames ({renderer.name}, {fps}) -> {args.out}/{scene.name}_*.png, {stats}")
+            print(f"{scene.name}: {app.frame} frames ({renderer.name}, {fps}) -> "
+                  f"{os.path.join(args.out, scene.name)}_*.png, {scene.name}_stats.csv, {scene.name}_summary.json")
         return status
     finally:
         if app is not None:

@@ -1,0 +1,303 @@
+"""The scenes off screen on the CPU backend: frames written and not blank, particles drawn where the
+world says they are, consistent stats, scripted input that has its effect, the registered
+generators, the fallback renderer, divergence handling and the command line.
+
+Scenes run inside the test session's Taichi runtime (cpu, f64) with small particle counts and
+images, a few frames each; GGUI needs Vulkan (software Vulkan in CI), the fallback needs nothing.
+"""
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import taichi_quantum as tq
+from scenes import app
+from scenes.charges import Charges
+from scenes.fountain import Fountain
+from scenes.springs import Springs
+
+SCENES = {"fountain": Fountain, "charges": Charges, "springs": Springs}
+SMALL = {"fountain": 3000, "charges": 150, "springs": 150}
+SIZE = "200x150"
+GENERATORS = {"fountain": [tq.Drag], "charges": [tq.Magnetism, tq.FixedMagnetism],
+              "springs": [tq.Spring, tq.FixedSpring, tq.FixedSpring]}
+
+
+def _ggui_available() -> bool:
+    try:
+        app.GGUIRenderer("probe", (64, 64), offscreen=True).close()
+        return True
+    except Exception:  # no Vulkan: GGUI cannot start
+        return False
+
+
+GGUI = _ggui_available()
+RENDERERS = [pytest.param("ggui", marks=pytest.mark.skipif(not GGUI, reason="GGUI needs Vulkan")), "fallback"]
+
+
+class Run:
+    """One off-screen run kept open after its last frame, so the test can compare with the world."""
+
+    def __init__(self, scene_cls, out, *argv, renderer="fallback"):
+        self.args = app.parse_args(scene_cls, ["--offscreen", "--out", str(out), "--size", SIZE,
+                                               "--particles", str(SMALL[scene_cls.name]),
+                                               "--renderer", renderer, *argv])
+        self.renderer = app.make_renderer(self.args.renderer, scene_cls.title, self.args.size, True)
+        self.scene = scene_cls(app.options_from(self.args))
+        self.app = app.App(self.scene, self.renderer, self.args, app.script_from(self.args, scene_cls))
+        self.status = self.app.run()
+        self.summary = app.write_outputs(self.app)
+        with open(os.path.join(out, f"{scene_cls.name}_stats.csv")) as fh:
+            self.rows = list(csv.DictReader(fh))
+
+    def close(self):
+        self.app.close()
+        self.scene.close()
+        self.renderer.close()
+
+
+@pytest.fixture
+def offscreen(tmp_path):
+    runs = []
+
+    def factory(scene_cls, *argv, renderer="fallback"):
+        r = Run(scene_cls, tmp_path, *argv, renderer=renderer)
+        runs.append(r)
+        return r
+
+    yield factory
+    for r in runs:
+        r.close()
+
+
+def load(path) -> np.ndarray:
+    return np.asarray(Image.open(path).convert("RGB")).astype(int)
+
+
+def write_script(tmp_path, script) -> str:
+    path = tmp_path / "script.json"
+    path.write_text(json.dumps(script))
+    return str(path)
+
+
+# -- frames, pixels, stats --------------------------------------------------------------------------
+@pytest.mark.parametrize("renderer", RENDERERS)
+@pytest.mark.parametrize("name", list(SCENES))
+def test_frames_show_the_world(offscreen, tmp_path, name, renderer):
+    r = offscreen(SCENES[name], "--frames", "6", "--every", "5", "--no-hud", renderer=renderer)
+    assert r.status == 0
+    assert [type(g) for g in r.scene.world.generators] == GENERATORS[name]  # only what the scene needs
+    check_stats(r, tmp_path, name, every=5)
+    assert r.summary["renderer"] == renderer
+    pngs = sorted(p for p in os.listdir(tmp_path) if p.startswith(name) and p.endswith(".png"))
+    assert pngs == [f"{name}_00000.png", f"{name}_00005.png"]
+    img = load(tmp_path / pngs[-1])
+    assert img.shape == (150, 200, 3)
+    background = np.round(np.asarray(SCENES[name].background) * 255).astype(int)
+    lit = np.any(np.abs(img - background) > 40, axis=2)
+    assert 0.001 < lit.mean() < 0.9, "the frame is blank or all foreground"
+    # every particle well inside the view is drawn at its projected pixel (the last frame was saved)
+    world, view = r.scene.world, r.scene.view
+    uv = view.to_screen(world.render_positions())
+    inside = np.all((uv > 0.03) & (uv < 0.97), axis=1)
+    assert inside.sum() >= 20
+    cols = (uv[inside, 0] * 200).astype(int)
+    rows = ((1 - uv[inside, 1]) * 150).astype(int)
+    near = np.zeros(inside.sum(), bool)
+    for dr in (-1, 0, 1):  # rounding of the circle centre: accept the 3x3 neighbourhood
+        for dc in (-1, 0, 1):
+            near |= lit[rows + dr, cols + dc]
+    assert near.mean() > 0.98
+
+
+def check_stats(r, tmp_path, name, every):
+    """The stats CSV and summary of a 6-frame run agree with the clock, the world and --every."""
+    rows = r.rows
+    assert [int(row["frame"]) for row in rows] == list(range(6))
+    ticks = np.array([int(row["ticks"]) for row in rows])
+    assert np.array_equal(np.cumsum(ticks), [int(row["total_ticks"]) for row in rows])
+    delta = SCENES[name].default_delta
+    for k, row in enumerate(rows):
+        assert float(row["time"]) == pytest.approx((k + 1) / 60)
+        assert float(row["tick_time"]) == pytest.approx(int(row["total_ticks"]) * delta)
+        assert 0 <= float(row["time"]) - float(row["tick_time"]) < delta + 1e-9
+        assert int(row["count"]) == r.scene.world.count
+        assert (row["image"] != "") == (k % every == 0)
+    if SCENES[name].energy_meaningful:  # energy on the written frames only
+        assert rows[-1]["energy"] != "" and rows[-2]["energy"] == ""
+        assert float(rows[-1]["energy"]) == pytest.approx(r.scene.world.energy()["total"], rel=1e-9)
+    summary = json.loads((tmp_path / f"{name}_summary.json").read_text())
+    assert summary["frames"] == 6 and summary["particles"] == r.scene.world.count
+    assert summary["first_frame_s"] > 0
+
+
+# -- scripted input has its effect in the world -------------------------------------------------------
+def test_fountain_emits_at_the_scripted_pointer(offscreen, tmp_path):
+    script = write_script(tmp_path, {"pointer": [[0, 0.25, 0.3], [5, 0.25, 0.3], [6, 0.75, 0.5], [9, 0.75, 0.5]],
+                                     "keys": [[7, "g"]]})
+    r = offscreen(Fountain, "--frames", "10", "--every", "10", "--script", script)
+    view = r.scene.view
+    for row in r.rows:
+        f = int(row["frame"])
+        want = view.to_world((0.25, 0.3) if f <= 5 else (0.75, 0.5))
+        assert int(row["emitted_now"]) > 0
+        # the particles emitted this frame are in the world near the pointer (they flew < 1/60 s)
+        assert abs(float(row["emit_x"]) - want[0]) < 0.25 and abs(float(row["emit_y"]) - want[1]) < 0.25
+        assert int(row["gravity"]) == (1 if f < 7 else 0)
+    assert int(r.rows[-1]["emitted"]) == sum(int(row["emitted_now"]) for row in r.rows)
+    assert int(r.rows[-1]["alive"]) == r.scene.world.count  # 10 frames at 30,000/s fill all 3,000
+
+
+def test_fountain_recycles_oldest_first():
+    opts = app.Options(particles=1000, integrator="euler", delta=1 / 240, size=(200, 150))
+    scene = Fountain(opts)
+    try:
+        scene.rate = 600 * 60  # 600 per frame: the second frame must recycle the 200 oldest
+        scene.before_simulate(1 / 60)
+        first = scene.last_ids.copy()
+        scene.world.simulate(1 / 60)
+        scene.after_simulate()
+        scene.before_simulate(1 / 60)
+        second = scene.last_ids
+        assert len(first) == len(second) == 600
+        assert len(np.intersect1d(first, second)) == 200
+        assert np.all(scene.born[second] == scene.world.time)
+    finally:
+        scene.close()
+
+
+def test_charges_pointer_charge_follows_buttons_and_keys(offscreen, tmp_path):
+    script = write_script(tmp_path, {"pointer": [[0, 0.2, 0.8], [8, 0.6, 0.4]],
+                                     "hold": [["LMB", 1, 2], ["RMB", 3, 4], ["MMB", 5, 6]], "keys": [[7, "+"]]})
+    r = offscreen(Charges, "--frames", "9", "--every", "9", "--script", script)
+    q = [float(row["pointer_charge"]) for row in r.rows]
+    s = Charges.default_pointer_charge
+    assert q == [0, s, s, -s, -s, 0, 0, s, s]
+    assert float(r.rows[-1]["pointer_x"]) == pytest.approx(r.scene.view.to_world((0.6, 0.4))[0], abs=1e-5)
+    assert r.scene.pointer.charge == s  # the world's generator, not only the stats
+    # the walls: a particle pushed out through the right border comes back inside, moving left
+    world, view = r.scene.world, r.scene.view
+    right = view.origin[0] + view.width
+    world.respawn([3], [[right + 0.1, 0.0]], [[2.0, 0.5]])
+    r.scene.after_simulate()
+    assert world.positions()[3] == pytest.approx([right - 0.1, 0.0])
+    assert world.velocities()[3] == pytest.approx([-2.0 * Charges.restitution, 0.5])
+    assert np.all(view.contains(world.positions(), margin=1e-9))
+
+
+def test_springs_mouse_drags_the_network(offscreen, tmp_path):
+    script = write_script(tmp_path, {"pointer": [[0, 0.5, 0.2], [2, 0.5, 0.2], [20, 0.5, 0.02]],
+                                     "hold": [["LMB", 2, 20]]})
+    r = offscreen(Springs, "--frames", "22", "--every", "22", "--script", script)
+    rows = r.rows
+    grabbed = int(rows[2]["dragged"])
+    assert grabbed >= 0 and int(rows[-1]["dragged"]) == -1  # released after frame 19
+    y_start, y_end = float(rows[2]["dragged_y"]), float(rows[19]["dragged_y"])
+    assert y_end < y_start - 0.05, "the dragged particle follows the pointer down"
+    assert r.scene.mouse.stiffness[0] == 0.0 and r.scene.mouse.ids[0] == grabbed
+    # keys 1..N pick tq.INTEGRATORS, read at run time (a 7th integrator gets key 7)
+    for k, name in enumerate(tq.INTEGRATORS[:9]):
+        r.scene.handle(app.InputState(pressed=(str(k + 1),)), np.zeros(2), False)
+        assert r.scene.world.integrator == name
+    assert f"1-{len(tq.INTEGRATORS[:9])}" in dict(Springs.controls)
+
+
+def test_springs_divergence_is_reported_and_exits_nonzero(offscreen, capsys):
+    r = offscreen(Springs, "--frames", "60", "--every", "1", "--integrator", "euler")
+    assert r.status == 1
+    assert r.rows[-1]["diverged"] == "1" and len(r.rows) < 60
+    assert "diverged" in capsys.readouterr().err
+    assert "DIVERGED" in r.app.alert and "press r" in r.app.alert
+    r.app.reset()  # r: the particles are back at rest, finite
+    assert r.app.alert is None and np.all(np.isfinite(r.scene.world.positions()))
+
+
+# -- generators, renderers ----------------------------------------------------------------------------
+def test_fallback_forced_by_environment(monkeypatch, capsys):
+    monkeypatch.setenv(app.RENDERER_ENV, "fallback")
+    args = app.parse_args(Charges, ["--offscreen"])
+    assert args.renderer == "fallback"
+    r = app.make_renderer(args.renderer, "t", (64, 64), True)
+    try:
+        assert isinstance(r, app.FallbackRenderer)
+    finally:
+        r.close()
+    assert "fallback" in capsys.readouterr().out
+    assert app.parse_args(Charges, ["--renderer", "auto"]).renderer == "auto"  # the flag wins
+
+
+def test_missing_vulkan_falls_back_with_one_line(monkeypatch, capsys):
+    def no_vulkan(*_args, **_kwargs):
+        raise RuntimeError("Vulkan must be available for GGUI")
+
+    monkeypatch.setattr(app.GGUIRenderer, "__init__", no_vulkan)
+    r = app.make_renderer("auto", "t", (64, 64), True)
+    try:
+        assert isinstance(r, app.FallbackRenderer)
+    finally:
+        r.close()
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1 and "Vulkan" in out[0] and "mesa-vulkan-drivers" in out[0]
+    with pytest.raises(RuntimeError, match="GGUI cannot start"):
+        app.make_renderer("ggui", "t", (64, 64), True)
+
+
+# -- input scripts and the command line ----------------------------------------------------------------
+def test_scripted_input_interpolates_and_holds():
+    s = app.ScriptedInput({"pointer": [[0, 0.0, 0.0], [10, 1.0, 0.5]], "hold": [["LMB", 2, 4]],
+                           "keys": [[3, "G"], [3, " "]]})
+    assert s.poll(5).pointer == pytest.approx((0.5, 0.25))
+    assert s.poll(20).pointer == pytest.approx((1.0, 0.5))
+    assert s.poll(2).pressed == ("LMB",) and "LMB" in s.poll(3).held and not s.poll(4).held
+    assert s.poll(3).pressed == ("g", "space")
+
+
+@pytest.mark.parametrize("bad", [{"pointer": [[0, 1]]}, {"hold": [["XMB", 0, 1]]}, {"keys": [[0, 5]]}, {"mouse": []}, []])
+def test_bad_scripts_are_rejected(bad):
+    with pytest.raises(ValueError):
+        app.check_script(bad)
+
+
+@pytest.mark.parametrize("argv", [["--frames", "x"], ["--particles", "0"], ["--size", "10x10"], ["--size", "big"],
+                                  ["--delta", "-1"], ["--delta", "nan"], ["--every", "0"], ["--integrator", "nope"],
+                                  ["--arch", "tpu"], ["--bogus"], ["--offscreen", "--frames", "0"],
+                                  ["--script", "/nonexistent.json"]])
+def test_bad_flags_give_one_line_and_status_2(argv, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        app.parse_args(Fountain, argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error" in err[0]
+
+
+def test_bad_script_file_gives_one_line(tmp_path, capsys):
+    path = write_script(tmp_path, {"keys": [[0]]})
+    with pytest.raises(SystemExit) as exit_info:
+        app.parse_args(Fountain, ["--script", path])
+    assert exit_info.value.code == 2 and len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_help_documents_every_option_and_control(name, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        app.parse_args(SCENES[name], ["--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    for action in app.build_parser(SCENES[name])._actions:
+        for flag in action.option_strings:
+            assert flag in text
+    for key, _ in app.COMMON_CONTROLS + tuple(SCENES[name].controls):
+        assert key in text
+
+
+def test_cli_bad_flag_in_a_subprocess():
+    env = dict(os.environ, PYTHONPATH=os.getcwd())
+    r = subprocess.run([sys.executable, "-m", "scenes.charges", "--particles", "-3"], capture_output=True,
+                       text=True, timeout=120, env=env)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
