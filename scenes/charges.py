@@ -17,11 +17,11 @@ class Charges(app.Scene):
                "you charge positive, negative or uncharge; damping, walls at the border")
     controls = (
         ("mouse", "the fixed charge follows the pointer"),
-        ("LMB or +", "charge the pointer positive"),
-        ("RMB or -", "charge the pointer negative"),
-        ("MMB or 0", "uncharge the pointer"),
+        ("LMB, z or +", "charge the pointer positive"),
+        ("RMB, x or -", "charge the pointer negative"),
+        ("MMB, c or 0", "uncharge the pointer"),
         ("w", "walls at the window border on / off"),
-        (", / .", "damping: keep less / more velocity per second"),
+        ("left / right or , / .", "damping: keep less / more velocity per second"),
     )
     default_integrator = "semi_implicit_euler"
     default_particles = 2000
@@ -70,17 +70,17 @@ class Charges(app.Scene):
         if not np.array_equal(pointer, self.pointer.position):
             self.pointer.position = pointer
         for key in inp.pressed:
-            if key in ("LMB", "+", "=") and not (over_hud and key == "LMB"):
+            if key in ("LMB", "z", "+", "=") and not (over_hud and key == "LMB"):
                 self.set_sign(1)
-            elif key in ("RMB", "-") and not (over_hud and key == "RMB"):
+            elif key in ("RMB", "x", "-") and not (over_hud and key == "RMB"):
                 self.set_sign(-1)
-            elif key in ("MMB", "0"):
+            elif key in ("MMB", "c", "0"):
                 self.set_sign(0)
             elif key == "w":
                 self.walls = not self.walls
-            elif key == ",":
+            elif key in ("left", ","):
                 self.world.damping = max(0.0, self.world.damping - 0.1)
-            elif key == ".":
+            elif key in ("right", "."):
                 self.world.damping = min(1.0, self.world.damping + 0.1)
 
     def after_simulate(self) -> None:
@@ -111,8 +111,8 @@ class Charges(app.Scene):
         return "uncharged" if q == 0 else f"{'+' if q > 0 else '-'}{abs(q):g} C"
 
     def hud(self) -> list:
-        return [f"pointer charge {self.pointer_label()}   (LMB/+ positive, RMB/- negative, MMB/0 off)",
-                f"damping {self.world.damping:.2f} (, .)   walls {'on' if self.walls else 'off'} (w)",
+        return [f"pointer charge {self.pointer_label()}   (LMB/z positive, RMB/x negative, MMB/c off)",
+                f"damping {self.world.damping:.2f} (left/right)   walls {'on' if self.walls else 'off'} (w)",
                 "orange: +1 C   blue: -1 C"]
 
     def widgets(self, ui) -> None:

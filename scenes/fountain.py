@@ -24,7 +24,7 @@ class Fountain(app.Scene):
                "gravity as a constant acceleration, a random drag per particle")
     controls = (
         ("mouse", "the fountain follows the pointer"),
-        ("[ / ]", "emission rate / 1.5, x 1.5 (also a slider)"),
+        ("down / up or [ / ]", "emission rate / 1.5, x 1.5 (also a slider)"),
         ("c", "colour by age / by speed"),
     )
     default_integrator = "euler"
@@ -74,9 +74,9 @@ class Fountain(app.Scene):
         for key in inp.pressed:
             if key == "c":
                 self.colour_mode = app.COLOUR_SPEED if self.colour_mode == app.COLOUR_AGE else app.COLOUR_AGE
-            elif key == "[":
+            elif key in ("down", "["):
                 self.rate = max(self.rate / 1.5, 100.0)
-            elif key == "]":
+            elif key in ("up", "]"):
                 self.rate = min(self.rate * 1.5, 1e6)
 
     def before_simulate(self, frame_dt: float) -> None:
@@ -119,8 +119,8 @@ class Fountain(app.Scene):
 
     def hud(self) -> list:
         colour = "age" if self.colour_mode == app.COLOUR_AGE else "speed"
-        return [f"emission {self.rate:,.0f} /s ([ ])   in flight {self.alive:,}   colour by {colour} (c)",
-                "keys: g gravity  c colour  [ ] rate  space pause  r reset  p shot  i interp  h HUD  esc quit"]
+        return [f"emission {self.rate:,.0f} /s (up/down)   in flight {self.alive:,}   colour by {colour} (c)",
+                "keys: g gravity  c colour  up/down rate  space pause  r reset  p shot  i interp  h HUD  esc quit"]
 
     def widgets(self, ui) -> None:
         self.rate = ui.slider_float("emission /s", self.rate, 0.0, 200_000.0)

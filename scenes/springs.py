@@ -74,9 +74,10 @@ class Springs(app.Scene):
     def help_controls(cls) -> tuple:
         names = ", ".join(f"{i + 1} {name}" for i, name in enumerate(cls.integrator_keys()))
         return (("LMB drag", "pull the nearest particle with a spring to the pointer"),
-                (f"1-{len(cls.integrator_keys())}", f"integrator: {names}"),
-                ("[ / ]", "spring stiffness / 1.25, x 1.25 (also sliders: network, pins, mouse)"),
-                (", / .", "damping: keep less / more velocity per second (also a slider)"))
+                (f"1-{len(cls.integrator_keys())}", f"integrator: {names} (also buttons)"),
+                ("n / b", "next / previous integrator (GGUI windows do not report digit keys)"),
+                ("down / up or [ / ]", "spring stiffness / 1.25, x 1.25 (also sliders: network, pins, mouse)"),
+                ("left / right or , / .", "damping: keep less / more velocity per second (also a slider)"))
 
     def build(self) -> None:
         n = self.options.particles
@@ -143,13 +144,17 @@ class Springs(app.Scene):
                 self.grab(pointer)
             elif key.isdigit() and 1 <= int(key) <= len(keys):
                 self.world.integrator = keys[int(key) - 1]
-            elif key == "[":
+            elif key in ("n", "b"):
+                names = tq.INTEGRATORS
+                step = 1 if key == "n" else -1
+                self.world.integrator = names[(names.index(self.world.integrator) + step) % len(names)]
+            elif key in ("down", "["):
                 self.set_stiffness(network=max(1.0, self.stiffness / 1.25))
-            elif key == "]":
+            elif key in ("up", "]"):
                 self.set_stiffness(network=min(1e5, self.stiffness * 1.25))
-            elif key == ",":
+            elif key in ("left", ","):
                 self.world.damping = max(0.0, self.world.damping - 0.1)
-            elif key == ".":
+            elif key in ("right", "."):
                 self.world.damping = min(1.0, self.world.damping + 0.1)
         if self.dragged >= 0:
             if "LMB" in inp.held:
@@ -178,10 +183,10 @@ class Springs(app.Scene):
         stab = ""
         if z is not None and limit is not None:
             stab = f"   z = w_max dt = {z:.2f} ({'stable' if z <= limit else 'UNSTABLE'}: limit {limit:.3g})"
-        return [f"keys 1-{len(keys)}: " + "  ".join(f"{i + 1} {k}" for i, k in enumerate(keys)),
-                f"stiffness {self.stiffness:.0f} N/m ([ ])  pins {self.pin_stiffness:.0f}  mouse {self.drag_stiffness:.0f}"
+        return [f"integrator (1-{len(keys)}, n/b): " + "  ".join(f"{i + 1} {k}" for i, k in enumerate(keys)),
+                f"stiffness {self.stiffness:.0f} N/m (up/down)  pins {self.pin_stiffness:.0f}  mouse {self.drag_stiffness:.0f}"
                 + stab,
-                f"damping {self.world.damping:.2f} (, .)   grid {self.cols} x {self.rows}   "
+                f"damping {self.world.damping:.2f} (left/right)   grid {self.cols} x {self.rows}   "
                 + (f"dragging particle {self.dragged}" if self.dragged >= 0 else "LMB: drag a particle")]
 
     def widgets(self, ui) -> None:

@@ -1,0 +1,158 @@
+"""Real windows under Xvfb, driven by xdotool: the scene runs in a subprocess with ``--log`` (its
+per-frame stats, flushed every frame) and the test checks that mouse and keys changed the world:
+the pointer charge flips with the buttons and follows the pointer, the fountain emits where the
+pointer is and g switches gravity off. GGUI needs Vulkan (software Vulkan in CI); the same test
+runs the ti.GUI fallback window (forced with --renderer fallback), which needs only X11.
+"""
+import csv
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytestmark = [pytest.mark.gui,
+              pytest.mark.skipif(not (shutil.which("Xvfb") and shutil.which("xdotool")),
+                                 reason="needs Xvfb and xdotool (apt-get install xvfb xdotool)")]
+
+W, H = 400, 300  # window size in pixels
+
+
+@pytest.fixture(scope="module")
+def display():
+    """A private Xvfb display for this module."""
+    for number in range(97, 120):
+        if not os.path.exists(f"/tmp/.X11-unix/X{number}") and not os.path.exists(f"/tmp/.X{number}-lock"):
+            break
+    proc = subprocess.Popen(["Xvfb", f":{number}", "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 10
+    while not os.path.exists(f"/tmp/.X11-unix/X{number}"):
+        if proc.poll() is not None or time.time() > deadline:
+            pytest.skip("Xvfb did not start")
+        time.sleep(0.1)
+    yield f":{number}"
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+class Window:
+    """A scene running in a real window, with its stats log and its X window id."""
+
+    def __init__(self, display, tmp_path, scene, *argv):
+        self.env = dict(os.environ, DISPLAY=display, PYTHONPATH=os.getcwd())
+        self.env.pop("TQ_RENDERER", None)
+        self.log = tmp_path / f"{scene}.csv"
+        self.output = tmp_path / f"{scene}.out"
+        self.proc = subprocess.Popen([sys.executable, "-m", f"scenes.{scene}", "--size", f"{W}x{H}",
+                                      "--log", str(self.log), "--frames", "20000", "--out", str(tmp_path), *argv],
+                                     env=self.env, stdout=open(self.output, "w"), stderr=subprocess.STDOUT)
+        self.wait_rows(3, timeout=120)
+        found = self.xdotool("search", "--name", scene.capitalize() if scene != "springs" else "Spring")
+        self.id = found.split()[0]
+
+    def xdotool(self, *args) -> str:
+        return subprocess.run(["xdotool", *args], env=self.env, capture_output=True, text=True,
+                              timeout=20).stdout
+
+    def rows(self) -> list:
+        with open(self.log) as fh:
+            return list(csv.DictReader(fh))
+
+    def wait_rows(self, n: int, timeout: float = 30) -> list:
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            if self.proc.poll() is not None:
+                pytest.fail(f"the scene exited early:\n{self.output.read_text()}")
+            if self.log.exists():
+                rows = self.rows()
+                if len(rows) >= n:
+                    return rows
+            time.sleep(0.1)
+        pytest.fail(f"no {n} frames within {timeout} s:\n{self.output.read_text()}")
+
+    def settle(self, frames: int = 5) -> dict:
+        """The last stats row after at least ``frames`` more frames."""
+        return self.wait_rows(len(self.rows()) + frames)[-1]
+
+    def move(self, x: int, y: int) -> None:
+        self.xdotool("mousemove", "--window", self.id, str(x), str(y))
+
+    def click(self, button: int) -> None:
+        self.xdotool("click", "--window", self.id, str(button))
+
+    def key(self, name: str) -> None:
+        self.xdotool("key", "--window", self.id, name)
+
+    def quit(self) -> int:
+        self.key("Escape")
+        try:
+            return self.proc.wait(timeout=30)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+
+
+def renderer_or_skip(win: Window, renderer: str) -> None:
+    out = win.output.read_text()
+    if renderer == "ggui" and "GGUI unavailable" in out:
+        win.quit()
+        pytest.skip("GGUI needs Vulkan (apt-get install mesa-vulkan-drivers)")
+
+
+def world_xy(px: int, py: int, center, height) -> tuple:
+    """Window pixel (from the top-left) -> world coordinates of a scene's view."""
+    width = height * W / H
+    return center[0] - width / 2 + px / W * width, center[1] - height / 2 + (1 - py / H) * height
+
+
+@pytest.mark.parametrize("renderer", ["ggui", "fallback"])
+def test_charges_pointer_charge_flips_with_the_mouse(display, tmp_path, renderer):
+    from scenes.charges import Charges
+
+    win = Window(display, tmp_path, "charges", "--particles", "100", "--renderer", renderer)
+    renderer_or_skip(win, renderer)
+    try:
+        win.move(300, 220)
+        row = win.settle()
+        x, y = world_xy(300, 220, Charges.view_center, Charges.view_height)
+        assert float(row["pointer_x"]) == pytest.approx(x, abs=0.02)
+        assert float(row["pointer_y"]) == pytest.approx(y, abs=0.02)
+        assert float(row["pointer_charge"]) == 0.0
+        win.click(3)  # right button: negative
+        assert float(win.settle()["pointer_charge"]) == -Charges.default_pointer_charge
+        win.click(1)  # left button: positive
+        assert float(win.settle()["pointer_charge"]) == Charges.default_pointer_charge
+        win.key("c")  # c uncharges (GGUI windows report letters, not digits)
+        assert float(win.settle()["pointer_charge"]) == 0.0
+        win.key("x")
+        assert float(win.settle()["pointer_charge"]) == -Charges.default_pointer_charge
+        win.key("space")  # pause: the clock stops
+        paused = win.settle()
+        assert paused["paused"] == "1" and win.settle()["time"] == paused["time"]
+    finally:
+        assert win.quit() == 0
+
+
+def test_fountain_emits_at_the_pointer(display, tmp_path):
+    from scenes.fountain import Fountain
+
+    win = Window(display, tmp_path, "fountain", "--particles", "4000")
+    renderer_or_skip(win, "ggui")
+    try:
+        for px, py in ((100, 200), (320, 150)):
+            win.move(px, py)
+            win.settle(3)
+            row = win.settle()
+            x, y = world_xy(px, py, Fountain.view_center, Fountain.view_height)
+            # the particles emitted in that frame are, in the world, at the pointer (they flew <= 8 ticks)
+            assert int(row["emitted_now"]) > 0
+            assert float(row["emit_x"]) == pytest.approx(x, abs=0.4)
+            assert float(row["emit_y"]) == pytest.approx(y, abs=0.4)
+        assert win.settle()["gravity"] == "1"
+        win.key("g")
+        assert win.settle()["gravity"] == "0"
+    finally:
+        assert win.quit() == 0
