@@ -24,7 +24,7 @@ demo: $(STAMP)
 	$(PY) -m taichi_quantum.demo
 
 run: $(STAMP)
-	$(PY) -m scenes.$(SCENE)
+	$(PY) -m scenes.$(SCENE) $(ARGS)
 
 report: $(STAMP)
 	$(PY) -m taichi_quantum.report

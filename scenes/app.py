@@ -149,7 +149,8 @@ class Painter:
 
     pos (capacity,) window coordinates; colour (capacity,) RGB; kind (capacity,) palette index;
     birth (capacity,) s, and prev (capacity,) m, the last drawn positions, for age and speed colours.
-    lines: (2 * n_lines,) particle ids, two per segment (springs).
+    lines: (2 * n_lines,) particle ids, two per segment (springs). marker_pos, marker_colour: one
+    marker (the pointer charge, the mouse spring's anchor), hidden off the canvas until ``mark``.
     """
 
     def __init__(self, capacity: int, palette, gradient, n_lines: int = 0):
@@ -168,7 +169,11 @@ class Painter:
         self.n_lines = n_lines
         self.lines = ti.field(ti.i32)
         fb.dense(ti.i, max(1, 2 * n_lines)).place(self.lines)
+        self.marker_pos = ti.Vector.field(2, ti.f32)
+        self.marker_colour = ti.Vector.field(3, ti.f32)
+        fb.dense(ti.i, 1).place(self.marker_pos, self.marker_colour)
         self._tree = fb.finalize()
+        self.marker_pos[0] = (-10.0, -10.0)
         self.palette.from_numpy(np.asarray(palette, dtype=np.float32))
         self.gradient.from_numpy(np.asarray(gradient, dtype=np.float32))
 
@@ -211,6 +216,11 @@ class Painter:
             else:
                 self.pos[i] = ti.Vector([-10.0, -10.0], ti.f32)
         return extent
+
+    def mark(self, screen_xy=None, colour=(1.0, 1.0, 1.0)) -> None:
+        """Show the marker at window coordinates ``screen_xy`` (None hides it)."""
+        self.marker_pos[0] = (-10.0, -10.0) if screen_xy is None else tuple(float(c) for c in screen_xy)
+        self.marker_colour[0] = tuple(colour)
 
     @ti.kernel
     def mark_born(self, ids: ti.types.ndarray(), xy: ti.types.ndarray(), now: ti.f32):
@@ -270,6 +280,10 @@ class GGUIRenderer:
 
     def circles(self, painter: Painter, n: int, radius_px: float) -> None:
         self.canvas.circles(painter.pos, radius=radius_px / self.size[1], per_vertex_color=painter.colour)
+
+    def marker(self, painter: Painter, radius_px: float) -> None:
+        self.canvas.circles(painter.marker_pos, radius=radius_px / self.size[1],
+                            per_vertex_color=painter.marker_colour)
 
     def lines(self, painter: Painter, colour, width_px: float) -> None:
         if painter.n_lines:
@@ -357,6 +371,11 @@ class FallbackRenderer:
         colours = hex_colours(painter.colour.to_numpy()[:n][shown])
         if shown.any():
             self.gui.circles(pos[shown], radius=radius_px, color=colours)
+
+    def marker(self, painter: Painter, radius_px: float) -> None:
+        pos = painter.marker_pos.to_numpy()[0]
+        colour = hex_colours(painter.marker_colour.to_numpy())[0]
+        self.gui.circle(pos, radius=radius_px, color=int(colour))
 
     def hud(self, lines, alert, widgets=None, panel=None) -> None:
         _hud_text(self.gui, lines, alert)
@@ -680,7 +699,7 @@ class App:
 
 
 # -- command line ----------------------------------------------------------------------------------
-class _Parser(argparse.ArgumentParser):
+class OneLineParser(argparse.ArgumentParser):
     """argparse with a one-line error message (and exit status 2) instead of usage + message."""
 
     def error(self, message):
@@ -745,7 +764,7 @@ def build_parser(scene_cls) -> argparse.ArgumentParser:
               f"  --renderer fallback or {RENDERER_ENV}=fallback). Software Vulkan: apt-get install mesa-vulkan-drivers.\n"
               "off screen: DIR gets NAME_00000.png ... (every K-th frame), NAME_stats.csv (per frame: time, ticks,\n"
               "  count, energy, timings, scene columns) and NAME_summary.json (fps, start-to-first-frame time).")
-    p = _Parser(prog=f"python -m scenes.{scene_cls.name}", description=f"{scene_cls.title}: {scene_cls.summary}",
+    p = OneLineParser(prog=f"python -m scenes.{scene_cls.name}", description=f"{scene_cls.title}: {scene_cls.summary}",
                 epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--arch", choices=[a for a in ARCHS], default="cpu", help="Taichi backend (default cpu)")
     p.add_argument("--integrator", choices=list(tq.INTEGRATORS), default=scene_cls.default_integrator,

@@ -32,7 +32,7 @@ class Charges(app.Scene):
     view_height = 2.0
     background = (0.03, 0.03, 0.06)
     script = {"pointer": [[0, 0.5, 0.5], [30, 0.3, 0.6], [70, 0.7, 0.4], [110, 0.4, 0.3], [160, 0.6, 0.7]],
-              "hold": [["LMB", 5, 7], ["RMB", 60, 62]], "keys": [[100, "0"], [120, "+"]]}
+              "hold": [["LMB", 5, 7], ["RMB", 60, 62]], "keys": [[110, "c"], [125, "z"]]}
 
     k_pair, eps_pair = 2e-4, 4e-4  # particle-particle: k (N m^2/C^2), softening eps (m^2)
     k_pointer, eps_pointer = 1e-2, 1e-2
@@ -103,8 +103,15 @@ class Charges(app.Scene):
         vo = np.where(below | above, -self.restitution * vo, vo)
         self.world.respawn(ids, xo, vo)
 
+    def paint(self, frame_dt: float) -> float:
+        q = self.pointer.charge
+        colour = (1.0, 0.55, 0.35) if q > 0 else (0.45, 0.8, 1.0) if q < 0 else (0.55, 0.55, 0.55)
+        self.painter.mark(self.view.to_screen(self.pointer.position), colour)
+        return super().paint(frame_dt)
+
     def draw(self, renderer) -> None:
         renderer.circles(self.painter, self.world.count, self.radius_px)
+        renderer.marker(self.painter, 9.0)
 
     def pointer_label(self) -> str:
         q = self.pointer.charge

@@ -36,8 +36,8 @@ class Fountain(app.Scene):
     background = (0.02, 0.02, 0.05)
     energy_meaningful = False  # drag and recycling make the energy meaningless here
     explosion_check = False  # parked particles are far away on purpose
-    script = {"pointer": [[0, 0.5, 0.15], [40, 0.3, 0.2], [100, 0.7, 0.2], [160, 0.5, 0.15]],
-              "keys": [[90, "c"]]}
+    script = {"pointer": [[0, 0.5, 0.12], [60, 0.5, 0.12], [120, 0.35, 0.2], [180, 0.65, 0.2]],
+              "keys": [[150, "c"]]}
 
     speed_range = (5.0, 8.5)  # m/s, launch speed
     cone = math.radians(14.0)  # half-angle of the launch cone

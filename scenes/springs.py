@@ -164,9 +164,15 @@ class Springs(app.Scene):
                 self.release()
 
     # -- drawing -------------------------------------------------------------------------------------
+    def paint(self, frame_dt: float) -> float:
+        held = self.dragged >= 0
+        self.painter.mark(self.view.to_screen(self.mouse.anchors[0]) if held else None, (0.3, 1.0, 0.45))
+        return super().paint(frame_dt)
+
     def draw(self, renderer) -> None:
         renderer.lines(self.painter, (0.35, 0.45, 0.65), 1.0)
         renderer.circles(self.painter, self.world.count, self.radius_px)
+        renderer.marker(self.painter, 5.0)
 
     def z(self) -> float | None:
         """omega_max * delta of the network, its pins and the mouse spring (Weyl's bound adds them)."""

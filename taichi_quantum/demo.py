@@ -1,29 +1,62 @@
-"""A short text demo of the engine (``python -m taichi_quantum.demo``): a mass on a spring
-integrated by every integrator, compared with the exact solution."""
-import math
+"""The demo (``make demo`` = ``python -m taichi_quantum.demo``).
 
-import numpy as np
+With a display it opens the fountain in a window (GGUI, or the ti.GUI fallback without Vulkan).
+Without one (or when no window can be opened) it renders all three scenes off screen into
+``out/<scene>/`` and prints where the frames are; that works on a bare machine too (no Vulkan, no
+X server): the fallback renderer needs neither.
 
-import taichi_quantum as tq
+    python -m taichi_quantum.demo [--offscreen] [--out DIR] [--frames N]
+"""
+import os
+import sys
+
+OFFSCREEN_FRAMES = 90
+OFFSCREEN_EVERY = 30
 
 
-def main() -> None:
-    tq.init(arch="cpu", precision="f64")
-    dt, steps = 0.05, 200  # 10 s of a 1 rad/s oscillator
-    print(f"mass on a fixed spring, w = 1 rad/s, dt = {dt} s, t = {dt * steps:g} s")
-    print(f"{'integrator':22s} {'x(t)':>12s} {'exact':>12s} {'|error|':>10s} {'energy drift':>13s}")
-    exact = math.cos(dt * steps)
-    for name in tq.INTEGRATORS:
-        with tq.World(capacity=1, integrator=name, gravity_enabled=False) as world:
-            ids = world.add_particles(np.array([[1.0, 0.0]]))
-            world.add(tq.FixedSpring(ids, anchors=np.zeros((1, 2)), stiffness=1.0))
-            e0 = world.energy()["total"]
-            for _ in range(steps):
-                world.tick(dt)
-            x = world.positions()[0, 0]
-            drift = world.energy()["total"] / e0 - 1
-            print(f"{name:22s} {x:12.6f} {exact:12.6f} {abs(x - exact):10.2e} {drift:+13.2e}")
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def render_all(out: str, frames: int) -> int:
+    """All three scenes off screen; returns the number of scenes that failed."""
+    from scenes import app
+    from scenes.charges import Charges
+    from scenes.fountain import Fountain
+    from scenes.springs import Springs
+
+    failed = 0
+    for scene in (Fountain, Charges, Springs):
+        folder = os.path.join(out, scene.name)
+        status = app.run(scene, ["--offscreen", "--frames", str(frames), "--every", str(OFFSCREEN_EVERY),
+                                 "--out", folder])
+        failed += status != 0
+    print(f"frames written to {os.path.abspath(out)}/{{fountain,charges,springs}}/ "
+          f"(NAME_00000.png ..., NAME_stats.csv, NAME_summary.json)")
+    return failed
+
+
+def main(argv=None) -> int:
+    from scenes.app import OneLineParser  # bad flags: one line and exit status 2
+
+    parser = OneLineParser(prog="python -m taichi_quantum.demo", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--offscreen", action="store_true", help="render the three scenes to PNG even with a display")
+    parser.add_argument("--out", default="out", help="folder for the off-screen frames (default out)")
+    parser.add_argument("--frames", type=int, default=OFFSCREEN_FRAMES, help="frames per scene off screen")
+    args = parser.parse_args(argv)
+    if args.frames < 1:
+        parser.error("--frames must be >= 1")
+    if has_display() and not args.offscreen:
+        from scenes import app
+        from scenes.fountain import Fountain
+
+        try:
+            return app.run(Fountain, [])
+        except Exception as err:  # a display variable without a reachable server, for instance
+            print(f"demo: cannot open a window ({str(err).splitlines()[0] if str(err) else type(err).__name__}); "
+                  "rendering off screen instead")
+    return 1 if render_all(args.out, args.frames) else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
