@@ -11,7 +11,8 @@ Baraff & Witkin ("Large steps in cloth simulation", 1998), ``F(x1) ~ F0 + K (x1 
   ``forces._SpringLaw.spring_jacobian``). It is never assembled: the CG matrix-vector product gathers
   ``K p`` per particle over its springs (``jacobian_apply``), recomputing each spring's 2x2/3x3 block
   from the positions.
-* Drag, magnetism and gravity are explicit (in ``F0`` only). Gravity is constant, so that is exact.
+* Drag, magnetism and gravity are explicit (in ``F0`` only; without springs the step is
+  semi-implicit Euler). Gravity is constant, so that is exact.
   Drag's Jacobian is local and cheap, but the drag of the scenes is weak (``k1 h / m`` far below
   Euler's limit 2); magnetism's Jacobian is dense (every pair) and indefinite for attracting
   charges, which CG cannot solve. So very strong drag or magnetism still limits the step here.
@@ -180,7 +181,7 @@ class ImplicitSolver:
         if not converged:
             warnings.warn(f"implicit_euler: CG stopped at relative residual {residual:.3g} after {iterations} "
                           f"iterations (tolerance {self._tolerance:.3g}) at tick {world.ticks}; the tick "
-                          "used the last iterate", ConvergenceWarning, stacklevel=4)
+                          "used the last iterate", ConvergenceWarning, stacklevel=5)
 
 
 class _SolverFields:

@@ -364,3 +364,17 @@ def test_bitwise_determinism_across_thread_counts():
         results.append(run.stdout.strip().splitlines()[-1])
     assert results[0] == results[1] == results[2], results
     assert int(results[0].split("[")[1].split(",")[0]) > 1  # a real multi-iteration solve
+
+
+def test_without_springs_it_is_semi_implicit_euler(make_world):
+    """Only springs are implicit: with gravity and drag alone the step is v += h a(x, v); x += h v."""
+    results = []
+    for integrator in ("implicit_euler", "semi_implicit_euler"):
+        world = make_world(capacity=2, integrator=integrator)
+        world.add_particles([[0.0, 1.0], [1.0, 2.0]], [[3.0, 1.0], [-1.0, 0.5]], masses=[1.0, 2.5])
+        world.add(tq.Drag([0, 1], k1=0.3, k2=0.05))
+        for _ in range(20):
+            world.tick(0.05)
+        results.append((world.positions(), world.velocities()))
+    assert np.allclose(results[0][0], results[1][0], rtol=1e-12, atol=1e-14)
+    assert np.allclose(results[0][1], results[1][1], rtol=1e-12, atol=1e-14)
