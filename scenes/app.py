@@ -32,6 +32,7 @@ BUTTONS = ("LMB", "RMB", "MMB")
 EXPLODED_VIEWS = 50.0
 OFFSCREEN_FRAME_DT = 1 / 60  # off screen every frame advances the clock by this much (deterministic)
 MAX_FRAME_DT = 0.25  # a window frame that took longer (a stall) is simulated as this long
+HUD_PANEL = (0.01, 0.01, 0.46, 0.56)  # GGUI window HUD panel: x, y from the top-left, width, height
 
 COMMON_CONTROLS = (
     ("space", "pause / resume"),
@@ -242,6 +243,12 @@ def _hud_text(gui, lines, alert: str | None) -> None:
     """HUD lines at the top-left of a ti.GUI canvas, the alert (divergence) in red below them."""
     y = 0.985
     step = 17.0 / gui.res[1]
+    rows = list(lines) + (alert.split("\n") if alert else [])
+    if rows:  # a dark box behind the text keeps it legible over the particles
+        w = min(1.0, (12 + 7.6 * max(len(r) for r in rows)) / gui.res[0])
+        bottom = max(0.0, 1.0 - (8 + 17.0 * len(rows)) / gui.res[1])
+        gui.triangle((0.0, 1.0), (w, 1.0), (0.0, bottom), color=0x0C0C14)
+        gui.triangle((w, 1.0), (w, bottom), (0.0, bottom), color=0x0C0C14)
     for line in lines:
         gui.text(line, (0.01, y), font_size=15, color=0xF0F0F0)
         y -= step
@@ -290,7 +297,8 @@ class GGUIRenderer:
             self.canvas.lines(painter.pos, width=width_px / self.size[1], indices=painter.lines,
                               color=tuple(colour))
 
-    def hud(self, lines, alert, widgets=None, panel=(0.01, 0.01, 0.32, 0.5)) -> None:
+    def hud(self, lines, alert, widgets=None, panel=None) -> None:
+        panel = panel or HUD_PANEL
         if self.gui is None:
             self._hud = (lines, alert)
             return
@@ -551,12 +559,14 @@ class App:
 
     def hud_lines(self) -> list:
         w = self.world
-        mode = f"delta {w.delta * 1e3:.3g} ms, interpolated" if w.delta is not None else "all-frame (no delta)"
+        mode = f"delta {w.delta * 1e3:.3g} ms, interpolated (i)" if w.delta is not None else "all-frame mode (i)"
         lines = [f"{self.scene.title}",
-                 f"{self.fps:5.1f} fps   {self.ticks} ticks/frame   {mode}",
-                 f"particles {w.count}   integrator {w.integrator}   gravity {'on' if w.gravity_enabled else 'off'}"]
+                 f"{self.fps:5.1f} fps   {self.ticks} ticks/frame",
+                 mode,
+                 f"{w.count:,} particles   {w.integrator}",
+                 f"gravity {'on' if w.gravity_enabled else 'off'} (g)"]
         if self.energy is not None:
-            lines.append(f"energy {self.energy['total']:.5g} J (kinetic {self.energy['kinetic']:.4g} J)")
+            lines.append(f"energy {self.energy['total']:.5g} J (kinetic {self.energy['kinetic']:.4g})")
         lines += self.scene.hud()
         if self.paused:
             lines.append("PAUSED (space)")
@@ -575,7 +585,8 @@ class App:
     def over_hud(self, pointer) -> bool:
         if self.args.offscreen or self.renderer.name != "ggui" or not self.show_hud:
             return False
-        return pointer[0] < 0.33 and pointer[1] > 0.49
+        x, y, w, h = HUD_PANEL  # from the top-left; the pointer is from the bottom-left
+        return x <= pointer[0] <= x + w and 1 - y - h <= pointer[1] <= 1 - y
 
     def simulate(self, frame_dt: float) -> float:
         start = time.perf_counter()

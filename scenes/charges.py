@@ -118,9 +118,9 @@ class Charges(app.Scene):
         return "uncharged" if q == 0 else f"{'+' if q > 0 else '-'}{abs(q):g} C"
 
     def hud(self) -> list:
-        return [f"pointer charge {self.pointer_label()}   (LMB/z positive, RMB/x negative, MMB/c off)",
-                f"damping {self.world.damping:.2f} (left/right)   walls {'on' if self.walls else 'off'} (w)",
-                "orange: +1 C   blue: -1 C"]
+        return [f"pointer charge {self.pointer_label()}", "LMB/z +   RMB/x -   MMB/c off",
+                f"damping {self.world.damping:.2f} (left/right)", f"walls {'on' if self.walls else 'off'} (w)",
+                "orange +1 C, blue -1 C"]
 
     def widgets(self, ui) -> None:
         strength = ui.slider_float("pointer |charge|", self.strength, 0.0, 100.0)

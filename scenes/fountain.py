@@ -119,8 +119,8 @@ class Fountain(app.Scene):
 
     def hud(self) -> list:
         colour = "age" if self.colour_mode == app.COLOUR_AGE else "speed"
-        return [f"emission {self.rate:,.0f} /s (up/down)   in flight {self.alive:,}   colour by {colour} (c)",
-                "keys: g gravity  c colour  up/down rate  space pause  r reset  p shot  i interp  h HUD  esc quit"]
+        return [f"emission {self.rate:,.0f} /s (up/down)", f"in flight {self.alive:,}", f"colour by {colour} (c)",
+                "space pause  r reset  p shot  h HUD  esc quit"]
 
     def widgets(self, ui) -> None:
         self.rate = ui.slider_float("emission /s", self.rate, 0.0, 200_000.0)

@@ -184,16 +184,15 @@ class Springs(app.Scene):
 
     def hud(self) -> list:
         keys = self.integrator_keys()
-        limit = tq.STABILITY_LIMIT.get(self.world.integrator) if hasattr(tq, "STABILITY_LIMIT") else None
+        limit = tq.STABILITY_LIMIT.get(self.world.integrator)
         z = self.z()
-        stab = ""
+        lines = [f"integrator: keys 1-{len(keys)}, n / b", f"springs {self.stiffness:.0f} N/m (up/down)",
+                 f"pins {self.pin_stiffness:.0f}, mouse {self.drag_stiffness:.0f} N/m"]
         if z is not None and limit is not None:
-            stab = f"   z = w_max dt = {z:.2f} ({'stable' if z <= limit else 'UNSTABLE'}: limit {limit:.3g})"
-        return [f"integrator (1-{len(keys)}, n/b): " + "  ".join(f"{i + 1} {k}" for i, k in enumerate(keys)),
-                f"stiffness {self.stiffness:.0f} N/m (up/down)  pins {self.pin_stiffness:.0f}  mouse {self.drag_stiffness:.0f}"
-                + stab,
-                f"damping {self.world.damping:.2f} (left/right)   grid {self.cols} x {self.rows}   "
-                + (f"dragging particle {self.dragged}" if self.dragged >= 0 else "LMB: drag a particle")]
+            lines.append(f"z = w_max dt = {z:.2f}: {'stable' if z <= limit else 'UNSTABLE'} (limit {limit:.3g})")
+        lines += [f"damping {self.world.damping:.2f} (left/right)",
+                  f"dragging particle {self.dragged}" if self.dragged >= 0 else "LMB: drag a particle"]
+        return lines
 
     def widgets(self, ui) -> None:
         self.set_stiffness(network=ui.slider_float("springs N/m", self.stiffness, 1.0, 3000.0),
