@@ -95,19 +95,24 @@ class StageKernels:
                 x[0, i] += dt * vi
 
         @ti.func
-        def stage_accel_kick(n, kick, damp):
+        def stage_accel_kick(n, kick, predict, damp):
+            """a = A(x, v + predict * a_old), then v += kick * a. The stored velocity lags x by
+            dt/2 here; velocity-dependent forces (drag) see it extrapolated to x's time with the
+            cached acceleration (predict = dt/2): O(dt^2) instead of O(dt), which keeps Verlet and
+            leapfrog second order under drag. Position-only forces ignore the velocity."""
             for i in range(n):
-                ai = accel(i, x[0, i], v[0, i], 0)
+                ai = accel(i, x[0, i], v[0, i] + predict * a[0, i], 0)
                 a[0, i] = ai
                 v[0, i] = damp * (v[0, i] + kick * ai)
 
         @ti.func
-        def stage_drift_accel_kick(n, dt, kick0, kick1, damp):
+        def stage_drift_accel_kick(n, dt, kick0, kick1, predict, damp):
             """drift and accel_kick in one loop, for per-particle forces only."""
             for i in range(n):
-                vi = v[0, i] + kick0 * a[0, i]
+                a_old = a[0, i]
+                vi = v[0, i] + kick0 * a_old
                 xi = x[0, i] + dt * vi
-                ai = accel(i, xi, vi, 0)
+                ai = accel(i, xi, vi + predict * a_old, 0)
                 x[0, i] = xi
                 a[0, i] = ai
                 v[0, i] = damp * (vi + kick1 * ai)
@@ -137,10 +142,10 @@ class StageKernels:
         def kick_drift_kick(n: ti.i32, dt: real, kick0: real, kick1: real, damp: real):
             """Verlet (kick0 = kick1 = dt/2) and leapfrog (kick0 = dt/2 - lead, kick1 = dt)."""
             if ti.static(fused):
-                stage_drift_accel_kick(n, dt, kick0, kick1, damp)
+                stage_drift_accel_kick(n, dt, kick0, kick1, dt / 2, damp)
             else:
                 stage_drift(n, dt, kick0)
-                stage_accel_kick(n, kick1, damp)
+                stage_accel_kick(n, kick1, dt / 2, damp)
 
         @ti.kernel
         def rk4(n: ti.i32, dt: real, damp: real):
@@ -245,8 +250,9 @@ class Midpoint(Integrator):
 
 
 class VelocityVerlet(Integrator):
-    """v += dt/2 a; x += dt v; a = A(x, v); v += dt/2 a. The acceleration is reused by the next tick
-    (velocity-dependent forces such as drag see the half-step velocity)."""
+    """v += dt/2 a; x += dt v; a = A(x, v + dt/2 a_old); v += dt/2 a. The acceleration is reused by
+    the next tick; velocity-dependent forces (drag) see the half-step velocity extrapolated to the
+    end of the step with the old acceleration, so the scheme stays second order under drag."""
     name, order, force_evals = "verlet", 2, 1
 
     def step(self, world, k, n, dt, damp):

@@ -134,7 +134,8 @@ class Reference:
             lead_kick = dt / 2 - self._lead if name == "leapfrog" else dt / 2
             v = v + lead_kick * self._a
             x = x + dt * v
-            self._a = self.accel(x, v)
+            # drag sees the lagging velocity extrapolated to x's time with the old acceleration
+            self._a = self.accel(x, v + dt / 2 * self._a)
             v = v + (dt if name == "leapfrog" else dt / 2) * self._a
             self._lead = dt / 2 if name == "leapfrog" else 0.0
         elif name == "rk4":

@@ -62,3 +62,27 @@ def test_amplification_table_values():
                 ("semi_implicit_euler", 2.1): 1.877328, ("verlet", 2.1): 1.877328, ("leapfrog", 2.1): 1.877328}
     for (name, z), value in expected.items():
         assert tq.amplification(name, z) == pytest.approx(value, abs=2e-6)
+
+
+@pytest.mark.parametrize("integrator", EXPLICIT)
+def test_convergence_order_with_drag_and_gravity(make_world, integrator):
+    """A velocity-dependent force keeps every scheme at its order (Verlet and leapfrog evaluate
+    drag at an extrapolated velocity; with the plain half-step velocity they fall to order 1)."""
+    m, k1, g = 0.7, 0.9, np.array([0.0, -9.81])
+    v0, x0, t_end = np.array([2.0, 4.0]), np.array([0.5, 1.0]), 1.0
+    world = make_world(capacity=1, integrator=integrator, gravity=g)
+    world.add_particles(x0[None], v0[None], masses=m)
+    world.add(tq.Drag([0], k1=k1))
+    v_inf = m * g / k1
+    decay = math.exp(-k1 * t_end / m)
+    exact = np.concatenate([x0 + v_inf * t_end + (v0 - v_inf) * m / k1 * (1 - decay), v_inf + (v0 - v_inf) * decay])
+    steps = [2 ** p for p in range(4, 9)] if ORDER[integrator] < 4 else [2 ** p for p in range(2, 6)]
+    hs, errors = [], []
+    for n in steps:
+        world.respawn([0], x0[None], v0[None])
+        for _ in range(n):
+            world.tick(t_end / n)
+        state = np.concatenate([world.positions()[0], world.velocities()[0]])
+        errors.append(np.linalg.norm(state - exact))
+        hs.append(t_end / n)
+    assert fit_order(hs, errors) == pytest.approx(ORDER[integrator], abs=0.2)
