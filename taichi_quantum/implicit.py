@@ -23,6 +23,12 @@ Baraff & Witkin ("Large steps in cloth simulation", 1998), ``F(x1) ~ F0 + K (x1 
   (block Jacobi), starts from ``dv = 0`` every tick (no warm start: a tick depends on the state
   ``(x, v)`` alone) and stops when the recursively updated residual reaches
   ``|r| <= tolerance |b|`` or after ``max_iterations``.
+* Cost: an iteration is one matrix-free product plus three deterministic reductions, one kernel
+  launch. Block Jacobi leaves the condition number of a stiff network growing with its size, so
+  the iterations do too (measured on hanging grids at 1/60 s, tolerance 1e-6: about 8 per tick at
+  k/m = 1e3; at k/m = 1e8 about 1,000 for 64x64 and 1,800 for 256x256 particles in 2-D motion, but
+  only one per row, 31, for a 32x32 grid moving straight down). A tick that hits ``max_iterations``
+  still applies CG's last iterate, which is a stable (over-damped) step, and is reported.
 
 Determinism: there are no float atomics. Every per-particle quantity is gathered; each dot product
 is summed per block of ``BLOCK`` consecutive particles into a field (blocks in parallel, each in
