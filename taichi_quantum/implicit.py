@@ -28,7 +28,8 @@ Baraff & Witkin ("Large steps in cloth simulation", 1998), ``F(x1) ~ F0 + K (x1 
   the iterations do too (measured on hanging grids at 1/60 s, tolerance 1e-6: about 8 per tick at
   k/m = 1e3; at k/m = 1e8 about 1,000 for 64x64 and 1,800 for 256x256 particles in 2-D motion, but
   only one per row, 31, for a 32x32 grid moving straight down). A tick that hits ``max_iterations``
-  still applies CG's last iterate, which is a stable (over-damped) step, and is reported.
+  still applies CG's last iterate (starting from 0, CG's iterates grow towards the solution in the
+  A-norm, never beyond it; capped runs measured stayed finite) and is reported.
 
 Determinism: there are no float atomics. Every per-particle quantity is gathered; each dot product
 is summed per block of ``BLOCK`` consecutive particles into a field (blocks in parallel, each in
