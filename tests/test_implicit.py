@@ -378,3 +378,58 @@ def test_without_springs_it_is_semi_implicit_euler(make_world):
         results.append((world.positions(), world.velocities()))
     assert np.allclose(results[0][0], results[1][0], rtol=1e-12, atol=1e-14)
     assert np.allclose(results[0][1], results[1][1], rtol=1e-12, atol=1e-14)
+
+
+def _clamped_block(d, k, rest):
+    length = np.linalg.norm(d)
+    uu = np.outer(d, d) / length ** 2
+    c = max(1.0 - rest / length, 0.0)
+    return -k * ((1 - c) * uu + c * np.eye(len(d)))
+
+
+def test_one_tick_matches_dense_numpy_solve_3d(make_world, rng):
+    """One 3-D tick with springs (stretched and compressed), fixed springs, a fixed particle and
+    gravity equals the linearised backward Euler step solved densely in NumPy."""
+    n, h = 7, 0.05
+    x0 = rng.standard_normal((n, 3))
+    v0 = rng.standard_normal((n, 3))
+    masses = rng.uniform(0.5, 2.0, n)
+    masses[3] = math.inf
+    v0[3] = 0.0
+    pairs = np.array([[0, 1], [1, 2], [2, 3], [3, 4], [4, 5], [5, 6], [6, 0], [1, 4]])
+    length = np.linalg.norm(x0[pairs[:, 0]] - x0[pairs[:, 1]], axis=1)
+    rest = length * rng.choice([0.7, 1.4], len(pairs))  # half stretched, half compressed
+    k = rng.uniform(50.0, 500.0, len(pairs))
+    fixed_ids, anchors = np.array([0, 5]), rng.standard_normal((2, 3))
+    fixed_k, fixed_rest = np.array([300.0, 80.0]), np.array([0.5, 0.0])
+    gravity = np.array([0.0, -9.81, 0.0])
+
+    world = make_world(capacity=n, dim=3, integrator="implicit_euler", gravity=gravity)
+    world.add_particles(x0, v0, masses=masses)
+    world.add(tq.Spring(pairs, stiffness=k, rest_length=rest))
+    world.add(tq.FixedSpring(fixed_ids, anchors, stiffness=fixed_k, rest_length=fixed_rest))
+    world.solver.tolerance = 1e-13
+    world.tick(h)
+    assert world.solver.converged
+
+    force = _spring_forces(x0, pairs, k, rest)
+    stiffness = np.zeros((3 * n, 3 * n))
+    for (i, j), kk, r in zip(pairs, k, rest):
+        block = _clamped_block(x0[i] - x0[j], kk, r)
+        for p, q, sign in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
+            stiffness[3 * p:3 * p + 3, 3 * q:3 * q + 3] += sign * block
+    for i, a, kk, r in zip(fixed_ids, anchors, fixed_k, fixed_rest):
+        d = x0[i] - a
+        force[i] += -(np.linalg.norm(d) - r) * kk * d / np.linalg.norm(d)
+        stiffness[3 * i:3 * i + 3, 3 * i:3 * i + 3] += _clamped_block(d, kk, r)
+    free = np.flatnonzero(np.repeat(np.isfinite(masses), 3))
+    mass = np.repeat(masses, 3)
+    force = force.ravel() + np.tile(gravity, n) * np.where(np.isfinite(mass), mass, 0.0)
+    a = np.diag(mass[free]) - h * h * stiffness[np.ix_(free, free)]
+    b = h * (force[free] + h * stiffness[np.ix_(free, free)] @ v0.ravel()[free])
+    v1 = v0.ravel().copy()
+    v1[free] += np.linalg.solve(a, b)
+    x1 = x0.ravel() + h * v1
+    assert np.allclose(world.velocities().ravel(), v1, rtol=1e-9, atol=1e-10)
+    assert np.allclose(world.positions().ravel(), x1, rtol=1e-9, atol=1e-10)
+    assert np.array_equal(world.positions()[3], x0[3])
