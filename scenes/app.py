@@ -515,6 +515,8 @@ class App:
         self.ticks = 0
         self.energy = None
         self.frame = 0
+        self.frame_dt = OFFSCREEN_FRAME_DT  # the clock time of the current frame (s)
+        self.repaint = True  # the world changed since the painter last looked at it
         self.first_frame_s = None
         self.rows = []
         self._stats_file = None
@@ -526,6 +528,7 @@ class App:
     def reset(self) -> None:
         self.scene.reset()
         self.alert = None
+        self.repaint = True
 
     def common_keys(self, inp: InputState) -> bool:
         """Apply the common controls; False when the user asked to quit."""
@@ -638,11 +641,14 @@ class App:
             now = time.perf_counter()
             frame_dt = OFFSCREEN_FRAME_DT if a.offscreen else min(max(now - last, 1e-4), MAX_FRAME_DT)
             wall_dt, last = now - last, now
+            self.frame_dt = frame_dt
             sim_ms = 0.0
             path = self.frame_path(inp)
             if not self.paused and self.alert is None:
                 sim_ms = self.simulate(frame_dt)
                 self.check_energy(path is not None)
+                self.repaint = True
+            self.paint()
             draw_start = time.perf_counter()
             if path is not None or not a.offscreen:
                 self.draw(path)
@@ -658,13 +664,20 @@ class App:
                 return 1
         return 0
 
-    def draw(self, path: str | None) -> None:
-        r = self.renderer
-        extent = self.scene.paint(OFFSCREEN_FRAME_DT if self.args.offscreen else max(1e-3, 1 / max(self.fps, 1)))
+    def paint(self) -> None:
+        """Update the painter every frame the world changed (speed colours difference consecutive
+        frames; paused, the last colours stay) and check for an explosion."""
+        if not self.repaint:
+            return
+        self.repaint = False
+        extent = self.scene.paint(self.frame_dt)
         if self.scene.explosion_check and extent > EXPLODED_VIEWS and self.alert is None:
             self.alert = f"SIMULATION DIVERGED: particles are {extent:.3g} view sizes away (exploding)\npress r to reset"
             self.diverged_message = (f"simulation diverged at tick {self.world.ticks}: particles are "
                                      f"{extent:.3g} view sizes from the view (the energy is exploding)")
+
+    def draw(self, path: str | None) -> None:
+        r = self.renderer
         r.begin(self.scene.background)
         if self.alert is None:
             self.scene.draw(r)

@@ -303,17 +303,19 @@ def test_cli_bad_flag_in_a_subprocess():
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
-def test_offscreen_export_without_vulkan(tmp_path):
-    """A machine without a Vulkan driver (the loader is pointed at none): one line says GGUI is
-    unavailable and how to get it, and the fallback still writes the frames."""
+def test_demo_on_a_bare_machine(tmp_path):
+    """make demo without a display or a Vulkan driver (the loader is pointed at none): each scene
+    says in one line that GGUI is unavailable and how to get it, and the fallback writes its frames."""
     env = dict(os.environ, PYTHONPATH=os.getcwd(), VK_ICD_FILENAMES=str(tmp_path / "none.json"),
                VK_DRIVER_FILES=str(tmp_path / "none.json"))
-    env.pop("DISPLAY", None)
-    env.pop(app.RENDERER_ENV, None)
-    r = subprocess.run([sys.executable, "-m", "scenes.springs", "--offscreen", "--frames", "2", "--particles", "30",
-                        "--size", SIZE, "--out", str(tmp_path)], capture_output=True, text=True, timeout=300, env=env)
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", app.RENDERER_ENV):
+        env.pop(name, None)
+    r = subprocess.run([sys.executable, "-m", "taichi_quantum.demo", "--frames", "1", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0, r.stdout + r.stderr
     lines = [line for line in r.stdout.splitlines() if line.startswith("renderer:")]
-    assert len(lines) == 1 and "GGUI unavailable" in lines[0] and "mesa-vulkan-drivers" in lines[0]
-    assert json.loads((tmp_path / "springs_summary.json").read_text())["renderer"] == "fallback"
-    assert (tmp_path / "springs_00000.png").exists() and (tmp_path / "springs_00001.png").exists()
+    assert len(lines) == 3 and all("GGUI unavailable" in x and "mesa-vulkan-drivers" in x for x in lines)
+    for name in SCENES:
+        assert json.loads((tmp_path / name / f"{name}_summary.json").read_text())["renderer"] == "fallback"
+        assert (tmp_path / name / f"{name}_00000.png").exists()
+    assert str(tmp_path) in r.stdout.splitlines()[-1]  # it says where the frames are

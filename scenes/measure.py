@@ -1,0 +1,84 @@
+"""Measure the scenes off screen (``python -m scenes.measure``): frames per second of each scene at
+its default size and particle count with GGUI and with the fallback renderer (every frame drawn and
+written as PNG), and the time from start to first frame with a cold and a warm kernel cache.
+
+Each run is a fresh ``python -m scenes.NAME --offscreen`` process; the numbers come from its
+summary JSON (``fps``: frames after the first divided by their wall time; sim/draw ms: mean time
+of a frame's simulation and of its drawing plus PNG writing; ``first_frame_s``: from the scene
+module's import to the first PNG written) and from the process's own wall time.
+
+    python -m scenes.measure [--frames N] [--scenes fountain,charges,springs] [--out DIR] [--json FILE]
+"""
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+from .app import OneLineParser
+
+SCENES = ("fountain", "charges", "springs")
+
+
+def run_scene(name: str, out: str, frames: int, renderer: str, cache: str | None = None) -> dict:
+    """One off-screen run in a fresh process; its summary plus the process wall time."""
+    env = dict(os.environ)
+    env.pop("TQ_RENDERER", None)
+    if cache is not None:
+        env["TI_OFFLINE_CACHE_FILE_PATH"] = cache
+    start = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", f"scenes.{name}", "--offscreen", "--frames", str(frames),
+                        "--every", "1", "--out", out, "--renderer", renderer],
+                       capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - start
+    if r.returncode != 0:
+        raise RuntimeError(f"scenes.{name} failed ({r.returncode}): {r.stderr.strip()[-500:]}")
+    with open(os.path.join(out, f"{name}_summary.json")) as fh:
+        summary = json.load(fh)
+    summary["process_s"] = wall
+    return summary
+
+
+def main(argv=None) -> int:
+    p = OneLineParser(prog="python -m scenes.measure", description=__doc__.split("\n\n")[0])
+    p.add_argument("--frames", type=int, default=60, help="frames per fps run (default 60)")
+    p.add_argument("--scenes", default=",".join(SCENES), help="comma-separated scenes (default all)")
+    p.add_argument("--out", default=None, help="folder for the frames (default a temporary folder)")
+    p.add_argument("--json", default=None, help="also write the results to this JSON file")
+    args = p.parse_args(argv)
+    names = [s for s in args.scenes.split(",") if s]
+    if any(n not in SCENES for n in names):
+        p.error(f"--scenes must name some of {', '.join(SCENES)}, got {args.scenes!r}")
+    if args.frames < 2:
+        p.error("--frames must be >= 2")
+    root = args.out or tempfile.mkdtemp(prefix="tq_measure_")
+    results = {}
+    print(f"{'scene':10s} {'renderer':9s} {'fps':>6s} {'sim ms':>7s} {'draw ms':>8s} "
+          f"{'first frame (s) cold / warm':>28s} {'process (s) cold / warm':>24s}")
+    for name in names:
+        results[name] = {}
+        for renderer in ("ggui", "fallback"):
+            out = os.path.join(root, f"{name}_{renderer}")
+            cache = tempfile.mkdtemp(prefix="tq_cache_")  # empty: a cold start compiles everything
+            cold = run_scene(name, out, 1, renderer, cache)
+            warm = run_scene(name, out, 1, renderer, cache)
+            steady = run_scene(name, out, args.frames, renderer, cache)
+            results[name][renderer] = {"fps": steady["fps"], "first_frame_cold_s": cold["first_frame_s"],
+                                       "first_frame_warm_s": warm["first_frame_s"], "process_cold_s": cold["process_s"],
+                                       "process_warm_s": warm["process_s"], "size": steady["size"],
+                                       "particles": steady["particles"], "frames": args.frames,
+                                       "sim_ms": steady["sim_ms_mean"], "draw_ms": steady["draw_ms_mean"]}
+            r = results[name][renderer]
+            print(f"{name:10s} {renderer:9s} {r['fps']:6.1f} {r['sim_ms']:7.1f} {r['draw_ms']:8.1f} "
+                  f"{r['first_frame_cold_s']:13.2f} / "
+                  f"{r['first_frame_warm_s']:5.2f}       {r['process_cold_s']:10.2f} / {r['process_warm_s']:5.2f}",
+                  flush=True)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(results, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
