@@ -16,6 +16,7 @@ import math  # noqa: E402
 import os  # noqa: E402
 import re  # noqa: E402
 import sys  # noqa: E402
+import textwrap  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -598,7 +599,7 @@ class App:
             self.ticks = self.world.simulate(frame_dt)
             self.scene.after_simulate()
         except tq.SimulationDiverged as err:
-            self.alert = f"SIMULATION DIVERGED: {err.cause}\npress r to reset"
+            self.alert = textwrap.fill(f"SIMULATION DIVERGED: {err.cause}", 56) + "\npress r to reset"
             self.diverged_message = str(err)
         return (time.perf_counter() - start) * 1e3
 
@@ -672,7 +673,8 @@ class App:
         self.repaint = False
         extent = self.scene.paint(self.frame_dt)
         if self.scene.explosion_check and extent > EXPLODED_VIEWS and self.alert is None:
-            self.alert = f"SIMULATION DIVERGED: particles are {extent:.3g} view sizes away (exploding)\npress r to reset"
+            self.alert = (f"SIMULATION DIVERGED: particles are {extent:.3g} view sizes\naway (exploding)\n"
+                          "press r to reset")
             self.diverged_message = (f"simulation diverged at tick {self.world.ticks}: particles are "
                                      f"{extent:.3g} view sizes from the view (the energy is exploding)")
 

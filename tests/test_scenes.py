@@ -28,16 +28,14 @@ GENERATORS = {"fountain": [tq.Drag], "charges": [tq.Magnetism, tq.FixedMagnetism
               "springs": [tq.Spring, tq.FixedSpring, tq.FixedSpring]}
 
 
-def _ggui_available() -> bool:
+@pytest.fixture(scope="session")
+def ggui_available() -> bool:
+    """Whether GGUI starts here (probed once, inside the session's Taichi runtime)."""
     try:
         app.GGUIRenderer("probe", (64, 64), offscreen=True).close()
         return True
     except Exception:  # no Vulkan: GGUI cannot start
         return False
-
-
-GGUI = _ggui_available()
-RENDERERS = [pytest.param("ggui", marks=pytest.mark.skipif(not GGUI, reason="GGUI needs Vulkan")), "fallback"]
 
 
 class Run:
@@ -86,9 +84,11 @@ def write_script(tmp_path, script) -> str:
 
 
 # -- frames, pixels, stats --------------------------------------------------------------------------
-@pytest.mark.parametrize("renderer", RENDERERS)
+@pytest.mark.parametrize("renderer", ["ggui", "fallback"])
 @pytest.mark.parametrize("name", list(SCENES))
-def test_frames_show_the_world(offscreen, tmp_path, name, renderer):
+def test_frames_show_the_world(offscreen, tmp_path, name, renderer, ggui_available):
+    if renderer == "ggui" and not ggui_available:
+        pytest.skip("GGUI needs Vulkan (apt-get install mesa-vulkan-drivers)")
     r = offscreen(SCENES[name], "--frames", "6", "--every", "5", "--no-hud", renderer=renderer)
     assert r.status == 0
     assert [type(g) for g in r.scene.world.generators] == GENERATORS[name]  # only what the scene needs
