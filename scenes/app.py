@@ -795,24 +795,24 @@ def build_parser(scene_cls) -> argparse.ArgumentParser:
     p.add_argument("--arch", choices=[a for a in ARCHS], default="cpu", help="Taichi backend (default cpu)")
     p.add_argument("--integrator", choices=list(tq.INTEGRATORS), default=scene_cls.default_integrator,
                    help=f"integrator (default {scene_cls.default_integrator})")
-    p.add_argument("--particles", type=_positive_int, default=scene_cls.default_particles,
+    p.add_argument("--particles", type=_positive_int, metavar="N", default=scene_cls.default_particles,
                    help=f"{scene_cls.particles_help} (default {scene_cls.default_particles})")
     p.add_argument("--precision", choices=list(PRECISIONS), default="f32", help="real type (default f32)")
-    p.add_argument("--delta", type=_delta, default=scene_cls.default_delta,
+    p.add_argument("--delta", type=_delta, metavar="SECONDS", default=scene_cls.default_delta,
                    help=f"fixed tick length in s (default {scene_cls.default_delta:.6g}); key i toggles all-frame mode")
     p.add_argument("--offscreen", action="store_true", help="render without a window and write PNG frames to --out")
-    p.add_argument("--frames", type=_non_negative_int, default=None,
+    p.add_argument("--frames", type=_non_negative_int, metavar="N", default=None,
                    help="frames to run (default: 120 off screen, unlimited in a window; 0 = unlimited in a window)")
-    p.add_argument("--out", default="out", help="folder for frames, stats and screenshots (default out)")
-    p.add_argument("--every", type=_positive_int, default=1, help="off screen, write every K-th frame (default 1)")
-    p.add_argument("--size", type=_size, default=(w, h), help=f"window / image size WxH (default {w}x{h})")
-    p.add_argument("--seed", type=_non_negative_int, default=0, help="random seed of the initial state (default 0)")
-    p.add_argument("--script", default=None, help="JSON input script (see below); default: the scene's own off screen")
+    p.add_argument("--out", default="out", metavar="DIR", help="folder for frames, stats and screenshots (default out)")
+    p.add_argument("--every", type=_positive_int, metavar="K", default=1, help="off screen, write every K-th frame (default 1)")
+    p.add_argument("--size", type=_size, metavar="WxH", default=(w, h), help=f"window / image size WxH (default {w}x{h})")
+    p.add_argument("--seed", type=_non_negative_int, metavar="S", default=0, help="random seed of the initial state (default 0)")
+    p.add_argument("--script", default=None, metavar="FILE", help="JSON input script (see below); default: the scene's own off screen")
     p.add_argument("--renderer", choices=list(RENDERERS), default=None,
                    help=f"auto (GGUI, else fallback), ggui or fallback (default: ${RENDERER_ENV} or auto)")
     p.add_argument("--no-hud", action="store_true", help="start with the HUD hidden (key h)")
-    p.add_argument("--log", default=None, help="also write the per-frame stats CSV to this file (window too)")
-    p.add_argument("--threads", type=_positive_int, default=None, help="CPU threads for Taichi (default: all)")
+    p.add_argument("--log", default=None, metavar="FILE", help="also write the per-frame stats CSV to this file (window too)")
+    p.add_argument("--threads", type=_positive_int, metavar="N", default=None, help="CPU threads for Taichi (default: all)")
     return p
 
 
