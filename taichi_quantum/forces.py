@@ -28,6 +28,7 @@ import numpy as np
 import taichi as ti
 
 from . import _checks
+from .state import padded_length
 
 
 def _incidence(owners: np.ndarray, capacity: int) -> tuple[np.ndarray, np.ndarray]:
@@ -42,11 +43,12 @@ def _incidence(owners: np.ndarray, capacity: int) -> tuple[np.ndarray, np.ndarra
 
 
 def _padded(arr: np.ndarray, dtype) -> np.ndarray:
-    """Taichi fields cannot be empty: pad an empty registry to one unused entry."""
+    """``arr`` padded with zeros to the field length ``padded_length(len(arr))`` used for every
+    registry field (never empty, and aligned for the Vulkan backend; see ``state.SLOT_ALIGN``)."""
     arr = np.asarray(arr, dtype=dtype)
-    if arr.shape[0] == 0:
-        arr = np.zeros((1,) + arr.shape[1:], dtype=dtype)
-    return arr
+    out = np.zeros((padded_length(arr.shape[0]),) + arr.shape[1:], dtype=dtype)
+    out[:arr.shape[0]] = arr
+    return out
 
 
 class ForceGenerator:
@@ -73,7 +75,7 @@ class ForceGenerator:
         self._real = world._state.real
         self._np_real = np.float64 if self._real == ti.f64 else np.float32
         fb = ti.FieldsBuilder()
-        self._declare(fb, world._state.capacity, world.dim)
+        self._declare(fb, world._state.slots, world.dim)
         self._tree = fb.finalize()
         self._upload()
 
@@ -248,16 +250,16 @@ class Spring(ForceGenerator, _SpringLaw):
         super()._allocate(world)
 
     def _declare(self, fb, capacity, dim):
-        m = max(1, len(self._pairs))
+        m = len(self._pairs)
         self.stiffness_field = ti.field(self._real)
         self.rest_field = ti.field(self._real)
-        fb.dense(ti.i, m).place(self.stiffness_field, self.rest_field)
+        fb.dense(ti.i, padded_length(m)).place(self.stiffness_field, self.rest_field)
         # CSR adjacency: entries offsets[i]..offsets[i+1] are particle i's springs.
         self.offsets = ti.field(ti.i32)
-        fb.dense(ti.i, capacity + 1).place(self.offsets)
+        fb.dense(ti.i, padded_length(capacity + 1)).place(self.offsets)
         self.other = ti.field(ti.i32)
         self.spring_of = ti.field(ti.i32)
-        fb.dense(ti.i, 2 * m).place(self.other, self.spring_of)
+        fb.dense(ti.i, padded_length(2 * m)).place(self.other, self.spring_of)
         a, b = self._pairs[:, 0], self._pairs[:, 1]
         offsets, order = _incidence(np.concatenate([a, b]), capacity)
         self._csr = (offsets, _padded(np.concatenate([b, a])[order], np.int32),
@@ -265,9 +267,9 @@ class Spring(ForceGenerator, _SpringLaw):
 
     def _upload(self):
         offsets, other, spring_of = self._csr
-        self.offsets.from_numpy(offsets)
-        self.other.from_numpy(np.resize(other, self.other.shape))
-        self.spring_of.from_numpy(np.resize(spring_of, self.spring_of.shape))
+        self.offsets.from_numpy(_padded(offsets, np.int32))
+        self.other.from_numpy(other)
+        self.spring_of.from_numpy(spring_of)
         self._write_law()
 
     def _write_law(self):
@@ -355,19 +357,19 @@ class FixedSpring(ForceGenerator, _SpringLaw):
             raise ValueError(f"anchors must have shape ({len(self._ids)}, {world.dim}), got {self._anchors.shape}")
 
     def _declare(self, fb, capacity, dim):
-        m = max(1, len(self._ids))
+        m = padded_length(len(self._ids))
         self.anchor_field = ti.Vector.field(dim, self._real)
         self.stiffness_field = ti.field(self._real)
         self.rest_field = ti.field(self._real)
         self.entry = ti.field(ti.i32)
         fb.dense(ti.i, m).place(self.anchor_field, self.stiffness_field, self.rest_field, self.entry)
         self.offsets = ti.field(ti.i32)
-        fb.dense(ti.i, capacity + 1).place(self.offsets)
+        fb.dense(ti.i, padded_length(capacity + 1)).place(self.offsets)
         self._capacity = capacity
 
     def _upload(self):
         offsets, order = _incidence(self._ids, self._capacity)
-        self.offsets.from_numpy(offsets)
+        self.offsets.from_numpy(_padded(offsets, np.int32))
         self.entry.from_numpy(_padded(order, np.int32))
         self._write_anchors()
         self._write_law()
@@ -523,7 +525,7 @@ class Magnetism(ForceGenerator, _CoulombLaw):
         self.member = ti.field(ti.i32)
         fb.dense(ti.i, capacity).place(self.member)
         self.members = ti.field(ti.i32)
-        fb.dense(ti.i, max(1, len(self._ids))).place(self.members)
+        fb.dense(ti.i, padded_length(len(self._ids))).place(self.members)
         self._declare_params(fb)
         self._capacity = capacity
 

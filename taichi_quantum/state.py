@@ -13,12 +13,23 @@ import taichi as ti
 
 STAGES = 4
 
+#: Field lengths are rounded up to a multiple of this: Taichi's Vulkan backend misplaces the fields
+#: that follow an odd-length 32-bit field in a tree that also holds 64-bit ones (measured with
+#: lavapipe: the last particle's springs were lost with f64 and an even capacity).
+SLOT_ALIGN = 8
+
+
+def padded_length(n: int) -> int:
+    """``n`` rounded up to a whole number of ``SLOT_ALIGN`` (at least one)."""
+    return max(1, -(-n // SLOT_ALIGN)) * SLOT_ALIGN
+
 
 @ti.data_oriented
 class ParticleState:
     """Fields of ``capacity`` particles in ``dim`` dimensions, all in one SNode tree.
 
-    x, v, a: vector fields of shape (STAGES, capacity) (position in m, velocity in m/s, acceleration
+    Fields are ``slots = padded_length(capacity)`` long; the first ``count`` entries are particles.
+    x, v, a: vector fields of shape (STAGES, slots) (position in m, velocity in m/s, acceleration
     in m/s^2). inv_mass: (capacity,), 1/kg, 0 for a fixed particle. charge: (capacity,).
     render: (capacity,) f32 positions for drawing. e_kin, e_pot: (capacity,) per-particle energy
     shares written by the energy kernel. gravity: 0-d, the acceleration
@@ -27,20 +38,21 @@ class ParticleState:
 
     def __init__(self, capacity: int, dim: int, real):
         self.capacity, self.dim, self.real = capacity, dim, real
+        self.slots = slots = padded_length(capacity)  # allocated length (>= capacity)
         fb = ti.FieldsBuilder()
         self.x = ti.Vector.field(dim, real)
         self.v = ti.Vector.field(dim, real)
         self.a = ti.Vector.field(dim, real)
-        fb.dense(ti.ij, (STAGES, capacity)).place(self.x)
-        fb.dense(ti.ij, (STAGES, capacity)).place(self.v)
-        fb.dense(ti.ij, (STAGES, capacity)).place(self.a)
+        fb.dense(ti.ij, (STAGES, slots)).place(self.x)
+        fb.dense(ti.ij, (STAGES, slots)).place(self.v)
+        fb.dense(ti.ij, (STAGES, slots)).place(self.a)
         self.inv_mass = ti.field(real)
         self.charge = ti.field(real)
         self.e_kin = ti.field(real)
         self.e_pot = ti.field(real)
-        fb.dense(ti.i, capacity).place(self.inv_mass, self.charge, self.e_kin, self.e_pot)
+        fb.dense(ti.i, slots).place(self.inv_mass, self.charge, self.e_kin, self.e_pot)
         self.render = ti.Vector.field(dim, ti.f32)
-        fb.dense(ti.i, capacity).place(self.render)
+        fb.dense(ti.i, slots).place(self.render)
         self.gravity = ti.Vector.field(dim, real)  # the effective gravity (zero when switched off)
         fb.place(self.gravity)
         self._tree = fb.finalize()
