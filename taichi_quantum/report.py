@@ -20,7 +20,7 @@ import numpy as np
 import taichi_quantum as tq
 from taichi_quantum.integrators import REGISTRY
 from taichi_quantum.studies import FULL, QUICK, plots
-from taichi_quantum.studies.accuracy import FIT_WINDOW, fastest, fit_orders, run_problem
+from taichi_quantum.studies.accuracy import FIT_POINTS, FIT_WINDOW, fastest, fit_orders, run_problem
 from taichi_quantum.studies.extreme import CASES, LONG_Z, extreme_study, long_run_study
 from taichi_quantum.studies.problems import all_problems
 from taichi_quantum.studies.progress import Progress
@@ -51,8 +51,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--quick", action="store_true", help="the small CI variant (well under a minute)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
     parser.add_argument("--long-ticks", type=_positive_int, default=None,
-                        help=f"ticks of the long energy-drift run (default: {QUICK.long_ticks} quick, "
-                             f"{FULL.long_ticks} full)")
+                        help=f"ticks of the long energy-drift run, with no time cap (default: {QUICK.long_ticks} "
+                             f"quick, {FULL.long_ticks} full, each cut short after {FULL.long_seconds:g} s)")
     args = parser.parse_args(argv)
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out} exists and is not a folder")
@@ -88,8 +88,9 @@ def table(headers: list[str], rows: list[list]) -> str:
 
 
 # -- the run ----------------------------------------------------------------------------------------
-def run(cfg, out: Path, long_ticks: int) -> dict:
-    """Run every study at size ``cfg`` and write the outputs into ``out``; returns the results."""
+def run(cfg, out: Path, long_ticks: int, long_seconds: float) -> dict:
+    """Run every study at size ``cfg`` and write the outputs into ``out``; returns the results.
+    long_ticks, long_seconds: length and time cap of the long energy-drift run."""
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     tq.init(arch="cpu", precision="f64")
@@ -121,7 +122,7 @@ def run(cfg, out: Path, long_ticks: int) -> dict:
     lap("stiffness sweep")
     extreme = extreme_study(cases, extreme_names, cfg, progress)
     lap("extreme cases")
-    long_summary, long_series = long_run_study(integrators, long_ticks, progress)
+    long_summary, long_series = long_run_study(integrators, long_ticks, long_seconds, progress)
     lap("long runs")
 
     # float32 last: re-initialising Taichi invalidates every world made before.
@@ -135,6 +136,7 @@ def run(cfg, out: Path, long_ticks: int) -> dict:
     results = {"cfg": cfg, "problems": problems, "integrators": integrators, "rows": rows, "orders": orders,
                "fastest": fastest(rows), "amplification": amp, "stiffness": stiff, "network": network,
                "extreme": extreme, "cases": cases, "sections": sections, "long": long_summary, "long_series": long_series, "long_ticks": long_ticks,
+               "long_seconds": long_seconds,
                "seconds": time.perf_counter() - started}
     write_outputs(results, out)
     return results
@@ -175,9 +177,9 @@ def _orders_section(res) -> list[str]:
     notes = sorted({f"{o['integrator']} on {o['problem']}: expected {o['expected']}, {o['note']}"
                     for o in res["orders"] if o["note"]})
     lines = ["## Fitted convergence orders", "",
-             "Least-squares slope of log(error) against log(dt) over the points with error in "
-             f"[{FIT_WINDOW['f64'][0]:g}, {FIT_WINDOW['f64'][1]:g}] (float64; for the reference problems the "
-             "floor is raised to 100x the reference's own error). (!) marks a fit more than 0.2 away from the "
+             f"Least-squares slope of log(error) against log(dt) over the {FIT_POINTS} smallest steps whose "
+             f"errors lie in [{FIT_WINDOW['f64'][0]:g}, {FIT_WINDOW['f64'][1]:g}] (float64; for the reference "
+             "problems the floor is raised to 100x the reference's own error). (!) marks a fit more than 0.2 away from the "
              "order expected for that problem.", "", table(["problem"] + names, rows), ""]
     if notes:
         lines += ["Deviations from the textbook order, and why:", ""] + [f"- {n}" for n in notes] + [""]
@@ -262,16 +264,19 @@ def _stiffness_section(res) -> list[str]:
         measured = fmt(r["k_max_measured"]) if found else f"> {r['k_swept_up_to']:g}"
         rows.append([r["integrator"], measured, fmt(r["z_measured"]), fmt(r["z_limit"]), fmt(r["k_bound"]),
                      fmt(r["z_predicted"]), fmt(r["k_predicted"]),
-                     fmt(r["k_max_measured"] / r["k_predicted"]) if found and math.isfinite(r["k_predicted"]) else "-"])
+                     fmt(r["k_max_measured"] / r["k_predicted"]) if found and math.isfinite(r["k_predicted"]) else "-",
+                     r["ticks"], r["solver_failures"]])
     return ["### Stiff springs: largest stable stiffness", "",
             f"A {net['side']}x{net['side']} grid ({net['springs']} structural and shear springs, unit masses, "
-            f"{net['fixed']} fixed), displaced 1% at random, ticked {net['ticks']} times at dt = {net['tick']:.6g} s. "
+            f"{net['fixed']} fixed), displaced 1% at random, ticked {net['ticks']} times at dt = {net['tick']:.6g} s "
+            "(integrators with no stability limit 2% as often: each of their ticks is a CG solve; "
+            "'CG failures' counts their ticks that hit the iteration cap). "
             f"Its highest normal-mode frequency (linearised at rest) is w_max = {net['w_per_sqrt_k']:.4f} sqrt(k/m). "
             f"Stable means finite with the energy below 1e3 times its start. The bound is k with w_max h = z_limit "
             f"(THEORY.md); the prediction applies the same 1e3 criterion to the highest mode: "
-            f"amplification(z)^(2 x {net['ticks']}) <= 1e3 (it also covers the integrators with no strict bound).",
+            f"amplification(z)^(2 x ticks) <= 1e3 (it also covers the integrators with no strict bound).",
             "", table(["integrator", "k_max measured", "z = w_max h there", "z_limit", "k bound",
-                       "z predicted", "k predicted", "measured / predicted"], rows), "",
+                       "z predicted", "k predicted", "measured / predicted", "ticks", "CG failures"], rows), "",
             "![stiffness](stiffness.png)", ""]
 
 
@@ -295,24 +300,28 @@ def _extreme_section(res) -> list[str]:
         return text
 
     rows = [[case.name, case.expect] + [cell(by[(case.name, n)]) for n in names] for case in res["cases"]]
-    detail = [[r["case"], r["integrator"], r["check"], r["as_expected"] or "-"] for r in ext]
+    detail = [[r["case"], r["integrator"], r["check"], r["as_expected"] or "-",
+               f"{r['warnings']} ({r['first_warning']})" if r["warnings"] else "0"] for r in ext]
     return ["### Extreme cases", "",
             f"Each case ran {res['cfg'].extreme_ticks} ticks (the very large dt case half as many) with the "
             "engine's divergence check every 10 ticks. Energy drift is (E_end - E_0)/|E_0| (absolute when E_0 = 0; "
             "'-' when an energy is not finite).", "",
             table(["case", "expected"] + names, rows), "", "<details><summary>checks per case</summary>", "",
-            table(["case", "integrator", "check", "as expected"], detail), "", "</details>", ""]
+            table(["case", "integrator", "check", "as expected", "warnings"], detail), "", "</details>", ""]
 
 
 def _long_section(res) -> list[str]:
-    rows = [[r["integrator"], r["z"], r["drift"], r["max_deviation"], r["theory_drift"]] for r in res["long"]]
+    rows = [[r["integrator"], r["z"], r["ticks"], r["drift"], r["max_deviation"], r["theory_drift"]]
+            for r in res["long"]]
     per_tick = {r["integrator"]: r["seconds"] / r["ticks"] for r in res["long"]}
     return ["### Very long runs", "",
-            f"{res['long_ticks']} ticks of dt = 1/240 s on one oscillator per z = w h (all in one world). drift is "
+            f"{res['long_ticks']} ticks (or as many as fit in {res['long_seconds']:g} s; column ticks) of "
+            "dt = 1/240 s on one oscillator per z = w h (all in one world). drift is "
             "E/E0 - 1 at the end, max |E/E0 - 1| over 50 samples, theory the growth of the energy norm "
-            "squared, amplification^(2n) - 1 (0 for the symplectic integrators, whose energy oscillates instead). "
+            "squared, amplification^(2n) - 1 (0 for the symplectic integrators, whose energy oscillates instead); "
+            "'-' and inf: the energy overflowed. "
             "Wall time per tick: " + ", ".join(f"{n} {1e6 * s:.0f} us" for n, s in per_tick.items()) + ".", "",
-            table(["integrator", "z", "drift", "max deviation", "theory drift"], rows), "",
+            table(["integrator", "z", "ticks", "drift", "max deviation", "theory drift"], rows), "",
             "![long run](long_run.png)", ""]
 
 
@@ -331,6 +340,19 @@ def _findings(res) -> list[str]:
         lines.append("- Fits away from the expected order: " + "; ".join(
             f"{o['integrator']} on {o['problem']} {_order(o['fitted'])} (expected {o['expected']}"
             f"{', ' + o['note'] if o['note'] else ''})" for o in off) + ".")
+    first = res["problems"][0].name
+    per_tick = {}
+    for name in res["integrators"]:
+        mine = [r for r in res["rows"] if r["problem"] == first and r["integrator"] == name and r["precision"] == "f64"]
+        if mine:
+            longest = max(mine, key=lambda r: r["steps"])
+            per_tick[name] = longest["seconds"] / longest["steps"]
+    line = (f"- Wall time per tick on the {first} ({len(res['problems'][0].x0)} particles, longest run of each "
+            "integrator), in microseconds: " + ", ".join(f"{n} {1e6 * t:.0f}" for n, t in per_tick.items()) + ".")
+    if "euler" in per_tick and "rk4" in per_tick:
+        line += (f" RK4 evaluates the forces 4 times per tick and costs {per_tick['rk4'] / per_tick['euler']:.2f}x "
+                 "Euler's tick: the fixed cost of a tick (launching its kernel from Python) dominates.")
+    lines.append(line)
     for problem in res["problems"]:
         wins = [f for f in res["fastest"] if f["problem"] == problem.name and f["integrator"]]
         if wins:
@@ -349,8 +371,8 @@ def _findings(res) -> list[str]:
     lines.append(f"- Extreme cases ({len(res['cases'])}, keys as in `extreme.csv`): the engine caught a blow-up in "
                  f"{', '.join(caught) or 'none'}; not as expected: {'; '.join(unexpected) or 'none'}.")
     z_show = 0.1
-    lines.append(f"- Energy drift after {res['long_ticks']} ticks at z = {z_show}: " + "; ".join(
-        f"{r['integrator']} {fmt(r['drift'], 2)}" for r in res["long"] if r["z"] == z_show) + ".")
+    lines.append(f"- Energy drift E/E0 - 1 at z = w h = {z_show} after a long run: " + "; ".join(
+        f"{r['integrator']} {fmt(r['drift'], 2)} ({r['ticks']} ticks)" for r in res["long"] if r["z"] == z_show) + ".")
     return lines + [""]
 
 
@@ -380,8 +402,10 @@ def markdown(res: dict) -> str:
 def main(argv=None) -> int:
     args = parse_args(argv)
     cfg = QUICK if args.quick else FULL
-    long_ticks = args.long_ticks or cfg.long_ticks
-    res = run(cfg, args.out, long_ticks)
+    if args.long_ticks is None:
+        res = run(cfg, args.out, cfg.long_ticks, cfg.long_seconds)
+    else:
+        res = run(cfg, args.out, args.long_ticks, math.inf)
     print(f"report written to {args.out / 'report.md'} in {res['seconds']:.0f} s")
     return 0
 

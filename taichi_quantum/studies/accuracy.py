@@ -4,7 +4,8 @@ For each problem one world is built (its kernels compile once per integrator) an
 integrator and step count ``n`` the particles are respawned in the initial state and ticked ``n``
 times of ``end_time / n``; the global error is the largest position error over the ensemble at the
 end time. The wall time is the median over ``repeats`` runs, after a warm-up tick that compiles the
-integrator's kernels.
+integrator's kernels. A sweep stops refining at the rounding floor or after a run longer than
+``cfg.max_run_seconds``.
 """
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ from taichi_quantum.integrators import REGISTRY
 #: Errors used to fit the order: above the rounding floor (n steps add ~n eps each) and small enough
 #: to be in the asymptotic range.
 FIT_WINDOW = {"f64": (1e-11, 0.2), "f32": (1e-4, 0.2)}
+#: The fit uses at most this many points: the smallest steps in the window.
+FIT_POINTS = 4
 #: A sweep stops refining once the error is below this for two step counts in a row (rounding only).
 FLOOR = {"f64": 1e-12, "f32": 1e-6}
 #: Kick-drift integrators evaluate a velocity-dependent force at the half-step velocity (their
@@ -65,15 +68,16 @@ def run_problem(problem, integrators, cfg, progress, precision: str) -> list[dic
             world.respawn(problem.ids, problem.x0, problem.v0)
             world.tick(problem.end_time / steps_list[0])  # compiles this integrator's kernels
             world.positions()
-            below_floor = 0
+            below_floor, too_long = 0, False
             for steps in steps_list:
-                if below_floor >= 2:
+                if below_floor >= 2 or too_long:
                     progress.advance(f"{problem.name} {name}")
                     continue
                 dt = problem.end_time / steps
                 seconds = float(np.median([_timed_run(world, problem, dt, steps) for _ in range(cfg.repeats)]))
                 error = _error(world, exact)
                 below_floor = below_floor + 1 if error < FLOOR[precision] else 0
+                too_long = seconds > cfg.max_run_seconds
                 rows.append({"problem": problem.name, "integrator": name, "precision": precision, "dt": dt,
                              "steps": steps, "error": error, "seconds": seconds,
                              "force_evals": steps * REGISTRY[name].force_evals, "particles": len(problem.x0)})
@@ -84,12 +88,12 @@ def run_problem(problem, integrators, cfg, progress, precision: str) -> list[dic
 
 
 def fit_order(points: list[tuple[float, float]], precision: str, lower: float | None = None) -> tuple[float, int]:
-    """Least-squares slope of log(error) against log(dt) over the points inside the fit window
-    (``lower`` raises the window's floor, e.g. to 100x a reference's own error); (nan, count) when
-    fewer than 3 points qualify."""
+    """Least-squares slope of log(error) against log(dt) over the FIT_POINTS smallest steps whose
+    errors lie inside the fit window (the most asymptotic ones; ``lower`` raises the window's floor,
+    e.g. to 100x a reference's own error); (nan, count) when fewer than 3 points qualify."""
     lo, hi = FIT_WINDOW[precision]
     lo = max(lo, lower or 0.0)
-    use = [(dt, err) for dt, err in points if lo <= err <= hi and math.isfinite(err)]
+    use = sorted((dt, err) for dt, err in points if lo <= err <= hi and math.isfinite(err))[:FIT_POINTS]
     if len(use) < 3:
         return math.nan, len(use)
     logs = np.log(np.array(use))

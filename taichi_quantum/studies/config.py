@@ -12,12 +12,14 @@ class StudyConfig:
     particles: particles per exact work-precision problem (an ensemble of initial conditions, so
     the kernels do real work). network_side, cluster_size: the reference problems (0 skips them).
     min_steps, levels: step counts ``min_steps * 2**j`` for ``j < levels``. repeats: timed runs per
-    point (the median is kept). stability_ticks: ticks per amplification measurement.
+    point (the median is kept). max_run_seconds: an integrator's sweep stops refining after a run
+    longer than this (implicit Euler's ticks are CG solves, ~20x an explicit tick here). stability_ticks: ticks per amplification measurement.
     stiff_ticks, stiff_sweep_decades, stiff_bisections: ticks per stiffness run, the sweep's step
     (decades) and its refinement. extreme_ticks: ticks per
     extreme case; extreme_integrators, extreme_cases: ``None`` for all, else the integrator names and
     case keys (``extreme.CASES``) to run. long_ticks: ticks
-    of the long energy-drift run. f32_problems: problems repeated in float32.
+    of the long energy-drift run, cut short after long_seconds per integrator (the ticks actually run
+    are reported). f32_problems: problems repeated in float32.
     """
 
     name: str
@@ -27,6 +29,7 @@ class StudyConfig:
     min_steps: int
     levels: int
     repeats: int
+    max_run_seconds: float
     stability_ticks: int
     stiff_ticks: int
     stiff_sweep_decades: float
@@ -35,15 +38,17 @@ class StudyConfig:
     extreme_integrators: tuple | None
     extreme_cases: tuple | None
     long_ticks: int
+    long_seconds: float
     f32_problems: tuple
 
 
-FULL = StudyConfig(name="full", particles=2048, network_side=8, cluster_size=16, min_steps=8, levels=10,
-                   repeats=3, stability_ticks=2000, stiff_ticks=2000, stiff_sweep_decades=0.5, stiff_bisections=7, extreme_ticks=480,
-                   extreme_integrators=None, extreme_cases=None, long_ticks=100_000, f32_problems=("oscillator", "orbit"))
+FULL = StudyConfig(name="full", particles=256, network_side=6, cluster_size=12, min_steps=8, levels=9,
+                   repeats=3, max_run_seconds=0.5, stability_ticks=2000, stiff_ticks=1000, stiff_sweep_decades=0.5,
+                   stiff_bisections=6, extreme_ticks=240, extreme_integrators=None, extreme_cases=None,
+                   long_ticks=50_000, long_seconds=20.0, f32_problems=("oscillator",))
 
 QUICK = StudyConfig(name="quick", particles=32, network_side=0, cluster_size=0, min_steps=8, levels=7,
-                    repeats=1, stability_ticks=2000, stiff_ticks=300, stiff_sweep_decades=1.0, stiff_bisections=3, extreme_ticks=120,
-                    extreme_integrators=("semi_implicit_euler", "rk4"),
-                    extreme_cases=("zero_spring_rest", "big_dt"), long_ticks=1000,
+                    repeats=1, max_run_seconds=0.5, stability_ticks=2000, stiff_ticks=300, stiff_sweep_decades=1.0,
+                    stiff_bisections=3, extreme_ticks=120, extreme_integrators=("semi_implicit_euler", "rk4"),
+                    extreme_cases=("zero_spring_rest", "big_dt"), long_ticks=1000, long_seconds=5.0,
                     f32_problems=("oscillator",))

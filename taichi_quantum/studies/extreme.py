@@ -194,8 +194,9 @@ def run_case(case: Case, integrators, cfg, progress) -> list[dict]:
         for name in integrators:
             world.integrator = name
             world.respawn(ids, x0, v0)
-            with np.errstate(all="ignore"), warnings.catch_warnings():
-                warnings.simplefilter("ignore")
+            world.reset_energy_reference()  # the divergence check measures growth from this start
+            with np.errstate(all="ignore"), warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
                 e0 = world.energy()["total"]
                 diverged, cause = "", ""
                 done = 0
@@ -203,7 +204,7 @@ def run_case(case: Case, integrators, cfg, progress) -> list[dict]:
                     for done in range(1, ticks + 1):
                         world.tick(case.dt)
                 except tq.SimulationDiverged as err:
-                    diverged = str(err.tick)
+                    diverged = str(done)
                     cause = getattr(err, "reason", "non_finite")
                 x, v = world.positions(), world.velocities()
                 finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(v)))
@@ -214,11 +215,13 @@ def run_case(case: Case, integrators, cfg, progress) -> list[dict]:
                     check, ok = case.check(world, x0, v0, done * case.dt)
                 else:
                     check, ok = "state not finite", False
+            warned = [str(w.message).split(":")[0] for w in caught if not issubclass(w.category, DeprecationWarning)]
             rows.append({"case": case.name, "integrator": name, "ticks": done, "dt": case.dt, "finite": finite,
                          "diverged_at_tick": diverged, "detected_by": cause, "energy_start": e0,
                          "energy_end": e1, "energy_drift": _rel_drift(e0, e1), "check": check,
                          "as_expected": "" if ok is None else ("yes" if ok else "no"), "expect": case.expect,
-                         "key": case.key})
+                         "key": case.key, "warnings": len(warned),
+                         "first_warning": warned[0] if warned else ""})
             progress.advance(f"extreme {name}")
     return rows
 
@@ -234,8 +237,10 @@ def extreme_study(cases, integrators, cfg, progress) -> list[dict]:
 LONG_Z = (0.01, 0.1, 0.5, 1.0)
 
 
-def long_run_study(integrators, ticks: int, progress, samples: int = 50) -> tuple[list[dict], list[dict]]:
-    """Energy drift of each integrator over ``ticks`` ticks of TICK on oscillators at ``LONG_Z``.
+def long_run_study(integrators, ticks: int, max_seconds: float, progress,
+                   samples: int = 50) -> tuple[list[dict], list[dict]]:
+    """Energy drift of each integrator over ``ticks`` ticks of TICK on oscillators at ``LONG_Z``,
+    cut short after ``max_seconds`` (at a sample point; the rows give the ticks actually run).
 
     Returns (summary rows ``integrator, z, ticks, drift, max_deviation, theory_drift, seconds``,
     series rows ``integrator, z, tick, deviation`` sampled ``samples`` times). theory_drift is the
@@ -256,12 +261,12 @@ def long_run_study(integrators, ticks: int, progress, samples: int = 50) -> tupl
             world.respawn(ids, x0)
             world.tick(TICK)  # compile, then start again
             world.respawn(ids, x0)
-            deviation_max = np.zeros(count)
+            deviation_max = np.zeros(count)  # inf once the energy has overflowed
             start = time.perf_counter()
             done = 0
             with np.errstate(all="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                while done < ticks:
+                while done < ticks and time.perf_counter() - start < max_seconds:
                     chunk = min(every, ticks - done)
                     for _ in range(chunk):
                         world.tick(TICK)
@@ -269,16 +274,17 @@ def long_run_study(integrators, ticks: int, progress, samples: int = 50) -> tupl
                     x, v = world.positions(), world.velocities()
                     energy = 0.5 * np.sum(v * v, axis=1) + 0.5 * w * w * np.sum(x * x, axis=1)
                     deviation = energy / e0 - 1
-                    deviation_max = np.fmax(deviation_max, np.abs(deviation))
+                    deviation_max = np.where(np.isfinite(deviation), np.maximum(deviation_max, np.abs(deviation)),
+                                             np.inf)
                     for i in range(count):
                         series.append({"integrator": name, "z": float(z[i]), "tick": done,
                                        "deviation": float(deviation[i])})
             seconds = time.perf_counter() - start
             for i in range(count):
                 amp = tq.amplification(name, float(z[i]))
-                log_growth = 2 * ticks * math.log(amp)
+                log_growth = 2 * done * math.log(amp)
                 theory = math.expm1(log_growth) if log_growth < 700 else math.inf
-                summary.append({"integrator": name, "z": float(z[i]), "ticks": ticks,
+                summary.append({"integrator": name, "z": float(z[i]), "ticks": done,
                                 "drift": float(deviation[i]), "max_deviation": float(deviation_max[i]),
                                 "theory_drift": theory, "seconds": seconds})
             progress.advance(f"long run {name}")

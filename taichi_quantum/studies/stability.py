@@ -19,6 +19,10 @@ LOG_LIMIT = 100 * math.log(10)
 #: The stiffness sweep calls a run unstable when the energy passes this multiple of its start value.
 ENERGY_GROWTH = 1e3
 TICK = 1 / 240  # s, the engine's default delta
+#: Integrators with no stability limit are swept over this fraction of the ticks (at least 10): each
+#: of their ticks is a CG solve (~1 ms per iteration here, ~25 iterations at the stiff end), and a
+#: method that damps every mode has nothing to grow over a long run.
+UNCONDITIONAL_TICK_FRACTION = 0.02
 
 
 def _log_amplitude(world, w: np.ndarray) -> np.ndarray:
@@ -130,13 +134,13 @@ def stiffness_study(integrators, cfg, progress, side: int = 5, seed: int = 7) ->
         ids = world.add_particles(x0, masses=masses)
         springs = world.add(tq.Spring(pairs, stiffness=1.0, rest_length=rest))
 
-        def stable(k: float) -> bool:
+        def stable(k: float, ticks: int) -> bool:
             springs.stiffness = k
             world.respawn(ids, x0)
             e0 = world.energy()["total"]
             with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # e.g. the implicit solver's convergence warnings
-                for _ in range(cfg.stiff_ticks // 20):
+                warnings.simplefilter("ignore")  # the implicit solver's convergence warnings (counted)
+                for _ in range(max(1, ticks // 20)):
                     for _ in range(20):
                         world.tick(TICK)
                     e = world.energy()["total"]
@@ -146,9 +150,12 @@ def stiffness_study(integrators, cfg, progress, side: int = 5, seed: int = 7) ->
 
         for name in integrators:
             world.integrator = name
+            limit = tq.STABILITY_LIMIT[name]
+            ticks = cfg.stiff_ticks if math.isfinite(limit) else max(10, int(cfg.stiff_ticks * UNCONDITIONAL_TICK_FRACTION))
+            failures = world.solver.failures
             last_ok, first_bad = None, None
             for k in sweep:
-                if stable(k):
+                if stable(k, ticks):
                     last_ok = k
                 else:
                     first_bad = k
@@ -157,12 +164,13 @@ def stiffness_study(integrators, cfg, progress, side: int = 5, seed: int = 7) ->
                 lo, hi = math.log(last_ok), math.log(first_bad)
                 for _ in range(cfg.stiff_bisections):
                     mid = (lo + hi) / 2
-                    lo, hi = (mid, hi) if stable(math.exp(mid)) else (lo, mid)
+                    lo, hi = (mid, hi) if stable(math.exp(mid), ticks) else (lo, mid)
                 last_ok = math.exp(lo)
-            limit = tq.STABILITY_LIMIT[name]
-            z_pred = predicted_z(name, cfg.stiff_ticks)
+            z_pred = predicted_z(name, ticks)
             rows.append({
                 "integrator": name,
+                "ticks": ticks,
+                "solver_failures": world.solver.failures - failures,
                 "k_max_measured": last_ok if last_ok is not None else 0.0,
                 "k_swept_up_to": sweep[-1] if first_bad is None else first_bad,
                 "z_measured": w_per_sqrt_k * math.sqrt(last_ok) * TICK if last_ok else 0.0,
