@@ -325,17 +325,19 @@ def load(world_class, path):
 
 
 def _restore_particles(world, x, v, a, render, inv_mass, charge) -> None:
-    """Write the particle rows exactly (whole fields, so no kernel converts anything)."""
+    """Write the particle rows exactly (whole fields through ``from_numpy``, so no kernel converts
+    anything); rows past ``count`` and the stage rows 1-3 are zero, as in a fresh world."""
     n, state, real = len(x), world._state, world._np_real
-    shape = (state.capacity, world.dim)
     for field, rows in ((state.x, x), (state.v, v), (state.a, a)):
-        full = np.zeros((field.shape[0],) + shape, dtype=real)
+        full = np.zeros(field.shape + (world.dim,), dtype=real)
         full[0, :n] = rows
         field.from_numpy(full)
-    full = np.zeros(shape, dtype=np.float32)
+    full = np.zeros(state.render.shape + (world.dim,), dtype=np.float32)
     full[:n] = render
     state.render.from_numpy(full)
     for field, host, values in ((state.inv_mass, world._inv_mass, inv_mass), (state.charge, world._charge, charge)):
         host[:n] = values
-        field.from_numpy(host.astype(real))
+        full = np.zeros(field.shape, dtype=real)
+        full[:n] = values
+        field.from_numpy(full)
     world._count = n

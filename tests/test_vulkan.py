@@ -1,0 +1,191 @@
+"""A representative subset of the engine tests on Taichi's ``vulkan`` arch, in f32 and f64.
+
+Without a GPU this runs on Mesa's software Vulkan (lavapipe), which supports 64-bit floats and
+integers, so both precisions run. It catches code that works only on the CPU backend. Where Vulkan
+is genuinely missing the tests skip, except under CI (``CI=true``), where ``.ci/run`` installs it and
+a skip would hide a broken backend: there they fail. The session's cpu/f64 set-up is restored after.
+"""
+import math
+import os
+
+import numpy as np
+import pytest
+import taichi as ti
+
+import taichi_quantum as tq
+from taichi_quantum.reference import Reference
+from taichi_quantum.runtime import RUNTIME
+
+from helpers import EXPLICIT
+
+pytestmark = pytest.mark.vulkan
+
+#: Taichi 1.7.4's SPIR-V layout bug: one ``place()`` mixing 8-byte and 4-byte members (f64 and i32)
+#: makes elements overlap on Vulkan (``fb.dense(ti.i, 4).place(f64_field, i32_field)`` reads back
+#: 0.5 as 0.5000000000000001). FixedSpring places its i32 ``entry`` beside its f64 anchors, so in f64
+#: on Vulkan it reads corrupt anchors and entries. Strict: once forces.py places ``entry`` on its own
+#: these tests pass and the marker must go.
+FIXED_SPRING_F64_BUG = pytest.mark.xfail(
+    strict=True, reason="forces.FixedSpring mixes f64 and i32 in one place(): Taichi's Vulkan layout bug")
+
+#: Agreement with the float64 reference after 40 ticks, relative to the state's scale.
+TOLERANCE = {"f32": 2e-4, "f64": 1e-11}
+
+
+def _vulkan_missing(precision: str) -> str | None:
+    """Initialise on Vulkan; the reason it is unusable, or None. (Taichi falls back to the CPU with
+    a warning when no Vulkan device is found, so the arch actually chosen is checked.)"""
+    try:
+        tq.init(arch="vulkan", precision=precision)
+    except Exception as err:  # noqa: BLE001 (any failure to start the backend means "missing")
+        return f"tq.init(arch='vulkan') failed: {err}"
+    arch = ti.lang.impl.current_cfg().arch
+    if arch != ti.vulkan:
+        return f"no Vulkan device (Taichi fell back to {arch}); install mesa-vulkan-drivers for software Vulkan"
+    return None
+
+
+@pytest.fixture(scope="module", params=["f32", "f64"])
+def vulkan(request):
+    """Taichi on Vulkan in the given precision for the module's tests; cpu/f64 again afterwards."""
+    missing = _vulkan_missing(request.param)
+    try:
+        if missing:
+            if os.environ.get("CI", "").lower() == "true":
+                pytest.fail(f"Vulkan is required in CI: {missing}")
+            pytest.skip(missing)
+        yield request.param
+    finally:
+        tq.init(arch="cpu", precision="f64")
+
+
+def random_world(make_world, rng, integrator: str, fixed_springs: bool = True, n: int = 12):
+    """A small world with every generator on random particles, one particle fixed (mass inf)."""
+    world = make_world(capacity=n, integrator=integrator, damping=0.6, gravity=rng.uniform(-3, 3, 2))
+    masses = rng.uniform(0.5, 2.0, n)
+    masses[-1] = np.inf
+    velocities = rng.uniform(-1, 1, (n, 2))
+    velocities[-1] = 0.0
+    ids = world.add_particles(rng.uniform(-1, 1, (n, 2)), velocities, masses=masses, charges=rng.uniform(-1, 1, n))
+    world.add(tq.Drag(ids[:6], k1=rng.uniform(0, 0.3, 6), k2=0.1))
+    world.add(tq.Spring(np.array([[0, 1], [1, 2], [3, 4], [2, 5], [4, n - 1]]), stiffness=rng.uniform(1, 20, 5)))
+    if fixed_springs:
+        world.add(tq.FixedSpring(ids[6:9], anchors=rng.uniform(-1, 1, (3, 2)), stiffness=3.0, rest_length=0.2))
+    world.add(tq.Magnetism(ids[4:], k=0.05, eps=1e-2))
+    world.add(tq.FixedMagnetism(ids[:5], position=rng.uniform(-1, 1, 2), charge=-1.0, k=0.05, eps=1e-2))
+    if RUNTIME.precision == "f64":
+        # the energy criterion's reference needs energy(), which does not compile in f64 on Vulkan
+        # with magnetism (see test_energy_and_divergence_check_with_magnetism); finiteness is checked
+        world.energy_growth_limit = math.inf
+    return world
+
+
+@pytest.mark.parametrize("integrator", EXPLICIT)
+def test_random_world_matches_reference(vulkan, make_world, rng, integrator):
+    """Every generator (in f64 all but FixedSpring, see the next test) against the NumPy oracle."""
+    check_against_reference(random_world(make_world, rng, integrator, fixed_springs=vulkan == "f32"), vulkan)
+
+
+def test_fixed_springs_match_reference(vulkan, make_world, rng, request):
+    if vulkan == "f64":
+        request.applymarker(FIXED_SPRING_F64_BUG)
+    check_against_reference(random_world(make_world, rng, "rk4", fixed_springs=True), vulkan)
+
+
+def check_against_reference(world, precision: str) -> None:
+    ref = Reference.from_world(world)
+    x0 = world.positions()
+    for _ in range(40):
+        world.tick(2e-3)
+        ref.tick(2e-3)
+    scale = 1 + np.abs(ref.x).max()
+    assert np.abs(world.positions() - ref.x).max() < TOLERANCE[precision] * scale
+    assert np.abs(world.velocities() - ref.velocities()).max() < TOLERANCE[precision] * scale
+    assert np.abs(world.positions() - x0).max() > 1e-3  # it did move
+
+
+def test_energy_and_divergence_check_with_magnetism(vulkan, make_world, rng, request):
+    """energy() (and so the divergence check's energy reference) compiles and agrees on Vulkan."""
+    if vulkan == "f64":
+        request.applymarker(pytest.mark.xfail(strict=True, raises=RuntimeError, reason=(
+            "the softened Coulomb potential uses ti.atan2, which SPIR-V (GLSL.std.450) has only for "
+            "16/32-bit floats: the energy kernel does not compile in f64 on Vulkan")))
+    world = random_world(make_world, rng, "rk4", fixed_springs=vulkan == "f32")
+    world.energy_growth_limit = 1e6
+    ref = Reference.from_world(world)
+    for key, value in world.energy().items():
+        assert value == pytest.approx(ref.energy()[key], rel=10 * TOLERANCE[vulkan], abs=TOLERANCE[vulkan])
+    world.check_divergence()  # takes the energy reference
+    assert world.energy_reference > 0
+
+
+def test_bitwise_determinism(vulkan, make_world):
+    def run():
+        world = random_world(make_world, np.random.default_rng(5), "rk4", fixed_springs=vulkan == "f32")
+        for _ in range(30):
+            world.simulate(1 / 60)
+        return world.positions().tobytes() + world.velocities().tobytes() + world.render_positions().tobytes()
+
+    assert run() == run()
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "implicit_euler"])
+def test_oscillator_matches_the_exact_solution(vulkan, make_world, integrator):
+    world = make_world(capacity=2, integrator=integrator, gravity_enabled=False)
+    # a spring of rest length 0 to a fixed particle at the origin: w = 2
+    world.add_particles(np.array([[1.0, 0.0], [0.0, 0.0]]), np.array([[0.0, 0.5], [0.0, 0.0]]),
+                        masses=[1.0, math.inf])
+    world.add(tq.Spring([[0, 1]], stiffness=4.0, rest_length=0.0))
+    dt, steps = 0.01, 300
+    for _ in range(steps):
+        world.tick(dt)
+    t = dt * steps
+    exact = np.array([math.cos(2 * t), 0.25 * math.sin(2 * t)])
+    # RK4's global error ~ (w dt)^4 t / 120; backward Euler's amplitude decays by (1 + (w dt)^2)^(-n/2)
+    if integrator == "rk4":
+        assert np.abs(world.positions()[0] - exact).max() < (2e-8 if vulkan == "f64" else 1e-4)
+    else:
+        amplitude = np.hypot(world.positions()[0, 0], world.velocities()[0, 0] / 2)
+        assert amplitude == pytest.approx((1 + (2 * dt) ** 2) ** (-steps / 2), rel=1e-3)
+
+
+def test_free_fall_is_exact_for_verlet(vulkan, make_world):
+    world = make_world(capacity=2, integrator="verlet", gravity=(0.0, -9.81))
+    world.add_particles(np.array([[0.0, 10.0], [1.0, 0.0]]), np.array([[1.0, 2.0], [0.0, 0.0]]))
+    for _ in range(100):
+        world.tick(0.01)
+    expected = np.array([[1.0, 10.0 + 2.0 - 9.81 / 2], [1.0, -9.81 / 2]])
+    assert np.abs(world.positions() - expected).max() < (1e-12 if vulkan == "f64" else 2e-5) * 20
+
+
+def test_divergence_is_detected(vulkan, make_world):
+    world = make_world(capacity=6, integrator="semi_implicit_euler", gravity_enabled=False, check_every=1)
+    world.add_particles(np.tile([1.0, 0.0], (3, 1)))
+    world.add_particles(np.zeros((3, 2)), masses=math.inf)
+    # springs of rest length 0 to fixed particles; z = w dt = 2.1 for particle 1
+    world.add(tq.Spring([[0, 3], [1, 4], [2, 5]], stiffness=[1.0, 4.41, 1.0], rest_length=0.0))
+    with pytest.raises(tq.SimulationDiverged) as info:
+        for _ in range(100):
+            world.tick(1.0)
+    assert info.value.reason == "energy" and info.value.particle == 1
+    world.energy_growth_limit = math.inf
+    with pytest.raises(tq.SimulationDiverged) as info:
+        for _ in range(3000):
+            world.tick(1.0)
+    assert info.value.reason == "non_finite" and info.value.particle == 1
+
+
+def test_snapshot_continues_bitwise(vulkan, make_world, rng, tmp_path):
+    world = random_world(make_world, rng, "leapfrog", fixed_springs=vulkan == "f32")
+    for _ in range(5):
+        world.simulate(1 / 60)
+    world.save(tmp_path / "s.npz")
+    copy = tq.World.load(tmp_path / "s.npz")
+    try:
+        for w in (world, copy):
+            for _ in range(5):
+                w.simulate(1 / 60)
+        assert copy.positions().tobytes() == world.positions().tobytes()
+        assert copy.velocities().tobytes() == world.velocities().tobytes()
+    finally:
+        copy.close()
