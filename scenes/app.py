@@ -155,8 +155,12 @@ class Painter:
     marker (the pointer charge, the mouse spring's anchor), hidden off the canvas until ``mark``.
     """
 
-    def __init__(self, capacity: int, palette, gradient, n_lines: int = 0):
+    def __init__(self, capacity: int, palette, gradient=None, kinds=None, lines=None):
+        """palette: RGB per kind; gradient: three RGB stops for age/speed colours; kinds: (capacity,)
+        palette indices (default 0); lines: (M, 2) particle ids of the segments to draw."""
         self.capacity = capacity
+        lines = np.zeros((0, 2), np.int32) if lines is None else np.asarray(lines, np.int32).reshape(-1, 2)
+        self.n_lines = len(lines)
         fb = ti.FieldsBuilder()
         self.pos = ti.Vector.field(2, ti.f32)
         self.colour = ti.Vector.field(3, ti.f32)
@@ -168,16 +172,39 @@ class Painter:
         fb.dense(ti.i, len(palette)).place(self.palette)
         self.gradient = ti.Vector.field(3, ti.f32)  # three stops: value 0, 0.5, 1
         fb.dense(ti.i, 3).place(self.gradient)
-        self.n_lines = n_lines
         self.lines = ti.field(ti.i32)
-        fb.dense(ti.i, max(1, 2 * n_lines)).place(self.lines)
+        fb.dense(ti.i, max(1, 2 * self.n_lines)).place(self.lines)
         self.marker_pos = ti.Vector.field(2, ti.f32)
         self.marker_colour = ti.Vector.field(3, ti.f32)
         fb.dense(ti.i, 1).place(self.marker_pos, self.marker_colour)
         self._tree = fb.finalize()
-        self.marker_pos[0] = (-10.0, -10.0)
-        self.palette.from_numpy(np.asarray(palette, dtype=np.float32))
-        self.gradient.from_numpy(np.asarray(gradient, dtype=np.float32))
+        # one upload kernel: Taichi compiles from_numpy and element writes once per field
+        self._upload(np.asarray(palette, np.float32),
+                     np.asarray(gradient if gradient is not None else [(0, 0, 0)] * 3, np.float32),
+                     np.zeros(capacity, np.int32) if kinds is None else np.asarray(kinds, np.int32),
+                     np.resize(lines.reshape(-1), max(1, 2 * self.n_lines)).astype(np.int32))
+        self.mark(None)
+
+    @ti.kernel
+    def _upload(self, palette: ti.types.ndarray(), gradient: ti.types.ndarray(), kinds: ti.types.ndarray(),
+                lines: ti.types.ndarray()):
+        for i in range(palette.shape[0]):
+            self.palette[i] = ti.Vector([palette[i, 0], palette[i, 1], palette[i, 2]])
+        for i in range(3):
+            self.gradient[i] = ti.Vector([gradient[i, 0], gradient[i, 1], gradient[i, 2]])
+        for i in range(kinds.shape[0]):
+            self.kind[i] = kinds[i]
+        for i in range(lines.shape[0]):
+            self.lines[i] = lines[i]
+
+    @ti.kernel
+    def _set_marker(self, x: ti.f32, y: ti.f32, r: ti.f32, g: ti.f32, b: ti.f32):
+        self.marker_pos[0] = ti.Vector([x, y])
+        self.marker_colour[0] = ti.Vector([r, g, b])
+
+    @ti.kernel
+    def set_kind(self, i: ti.i32, kind: ti.i32):
+        self.kind[i] = kind
 
     def destroy(self) -> None:
         if self._tree is not None:
@@ -220,9 +247,9 @@ class Painter:
         return extent
 
     def mark(self, screen_xy=None, colour=(1.0, 1.0, 1.0)) -> None:
-        """Show the marker at window coordinates ``screen_xy`` (None hides it)."""
-        self.marker_pos[0] = (-10.0, -10.0) if screen_xy is None else tuple(float(c) for c in screen_xy)
-        self.marker_colour[0] = tuple(colour)
+        """Show the marker at window coordinates ``screen_xy`` (None hides it off the canvas)."""
+        x, y = (-10.0, -10.0) if screen_xy is None else (float(screen_xy[0]), float(screen_xy[1]))
+        self._set_marker(x, y, *(float(c) for c in colour))
 
     @ti.kernel
     def mark_born(self, ids: ti.types.ndarray(), xy: ti.types.ndarray(), now: ti.f32):

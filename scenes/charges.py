@@ -52,9 +52,7 @@ class Charges(app.Scene):
         self.pairs = self.world.add(tq.Magnetism(self.ids, k=self.k_pair, eps=self.eps_pair))
         self.pointer = self.world.add(tq.FixedMagnetism(self.ids, position=self.view_center, charge=0.0,
                                                         k=self.k_pointer, eps=self.eps_pointer))
-        self.painter = app.Painter(n, palette=[(1.0, 0.42, 0.25), (0.3, 0.7, 1.0)],
-                                   gradient=[(0, 0, 0)] * 3)
-        self.painter.kind.from_numpy(np.where(self.q > 0, 0, 1).astype(np.int32))
+        self.painter = app.Painter(n, palette=[(1.0, 0.42, 0.25), (0.3, 0.7, 1.0)], kinds=np.where(self.q > 0, 0, 1))
         self.strength = self.default_pointer_charge
         self.sign = 0  # pointer charge = sign * strength
         self.walls = True

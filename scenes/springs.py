@@ -95,12 +95,10 @@ class Springs(app.Scene):
         pins = np.unique(np.r_[np.arange(0, cols, max(1, (cols - 1) // 6)), cols - 1])
         self.pins = self.world.add(tq.FixedSpring(pins, anchors=self.x0[pins], stiffness=self.default_pin_stiffness))
         self.mouse = self.world.add(tq.FixedSpring([0], anchors=self.x0[:1], stiffness=0.0))
-        self.painter = app.Painter(rows * cols, palette=[(0.75, 0.85, 1.0), (1.0, 0.85, 0.2), (0.3, 1.0, 0.45)],
-                                   gradient=[(0, 0, 0)] * 3, n_lines=len(pairs))
-        self.painter.lines.from_numpy(pairs.reshape(-1).astype(np.int32))
         self.kinds = np.full(rows * cols, FREE, dtype=np.int32)
         self.kinds[pins] = PINNED
-        self.painter.kind.from_numpy(self.kinds)
+        self.painter = app.Painter(rows * cols, palette=[(0.75, 0.85, 1.0), (1.0, 0.85, 0.2), (0.3, 1.0, 0.45)],
+                                   kinds=self.kinds, lines=pairs)
         self.lambda_unit = highest_mode(self.x0, pairs)
         self.stiffness, self.pin_stiffness = self.default_stiffness, self.default_pin_stiffness
         self.drag_stiffness = self.default_drag_stiffness
@@ -117,12 +115,12 @@ class Springs(app.Scene):
         self.mouse.ids = [self.dragged]
         self.mouse.anchors = [pointer]
         self.mouse.stiffness = self.drag_stiffness
-        self.painter.kind[self.dragged] = DRAGGED
+        self.painter.set_kind(self.dragged, DRAGGED)
 
     def release(self) -> None:
         if self.dragged >= 0:
             self.mouse.stiffness = 0.0
-            self.painter.kind[self.dragged] = int(self.kinds[self.dragged])
+            self.painter.set_kind(self.dragged, int(self.kinds[self.dragged]))
             self.dragged = -1
 
     def set_stiffness(self, network=None, pins=None, drag=None) -> None:
