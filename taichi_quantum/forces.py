@@ -460,11 +460,11 @@ class _CoulombLaw:
 
     @ti.func
     def coulomb_force(self, d, kqq, eps):
+        # Branch-free (a select, not an if), so the all-pairs loop vectorises; the r2 = 0 lanes'
+        # inf/NaN quotient is discarded by the select.
         r2 = d.dot(d)
-        f = ti.Vector.zero(self._real, d.n)
-        if r2 > 0:
-            f = kqq / ((r2 + eps) * ti.sqrt(r2)) * d
-        return f
+        c = kqq / ((r2 + eps) * ti.sqrt(r2))
+        return ti.select(r2 > 0, c, 0.0) * d
 
     @ti.func
     def coulomb_energy(self, d, kqq, eps):
@@ -516,6 +516,11 @@ class Magnetism(ForceGenerator, _CoulombLaw):
         super().__init__()
         self._ids = _checks.ids(ids)
         self._k, self._eps = self._check_k_eps(k, eps)
+        # ids first..first+M-1 in order (the usual case): the gather reads x[first + t] directly,
+        # a unit-stride loop the compiler vectorises, instead of going through ``members``.
+        first = int(self._ids[0]) if len(self._ids) else 0
+        contiguous = np.array_equal(self._ids, np.arange(first, first + len(self._ids)))
+        self._first = first if contiguous else -1
 
     def _check_world(self, world):
         super()._check_world(world)
@@ -541,11 +546,11 @@ class Magnetism(ForceGenerator, _CoulombLaw):
         f = ti.Vector.zero(self._real, xi.n)
         if self.member[i]:
             kq = self.k_field[None] * self._state.charge[i]
+            eps = self.eps_field[None]
             for t in range(ti.static(len(self._ids))):
-                j = self.members[t]
-                if j != i:
-                    f += self.coulomb_force(xi - self._state.x[s, j], kq * self._state.charge[j],
-                                            self.eps_field[None])
+                j = t + ti.static(self._first) if ti.static(self._first >= 0) else self.members[t]
+                # j == i needs no test: d = 0 there, and the law gives exactly zero at r = 0
+                f += self.coulomb_force(xi - self._state.x[s, j], kq * self._state.charge[j], eps)
         return f
 
     @ti.func
