@@ -1,0 +1,179 @@
+"""Soak test (a benchmark-style script, not a unit test): ``python -m taichi_quantum.soak``.
+
+Runs each scene's physics headless -- the scene classes of ``scenes/`` with their default set-up
+(fountain: 100,000 particles, drag, gravity and respawn; charges: pairwise magnetism, the pointer
+charge and damping, walls; springs: the grid with pinned particles and the mouse spring) and their
+default scripted input replayed in a loop, but no drawing -- for ``--ticks`` ticks (default 10^6)
+and reports, per scene: ticks per second, the resident memory (RSS) after warm-up and at the end
+(their difference is the growth), and whether the state stayed finite (the engine's divergence
+checks run every ``check_every`` ticks, and the whole state is checked on the host at every report
+and at the end). Exit status 0 when every scene stayed finite, 1 when one diverged, 2 for bad flags.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+import taichi_quantum as tq
+from taichi_quantum.runtime import ARCHS, PRECISIONS
+
+SCENES = ("fountain", "charges", "springs")
+FRAME_DT = 1 / 60  # s, the scenes' frame time
+WARMUP_FRAMES = 30  # compiles every kernel before the clock and the memory baseline start
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """Bad flags: one line on stderr and exit status 2 (argparse prints the usage as well)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _count(low: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        return value
+    return parse
+
+
+def rss_mib() -> float:
+    """Resident set size of this process now, MiB (Linux /proc; peak RSS elsewhere)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _scene_class(name: str):
+    import importlib
+    module = importlib.import_module(f"scenes.{name}")
+    return {"fountain": "Fountain", "charges": "Charges", "springs": "Springs"}[name], module
+
+
+def soak_scene(name: str, ticks: int, particles: int | None, integrator: str | None, report_every: float,
+               log=print) -> dict:
+    """Run one scene's physics for at least ``ticks`` ticks; returns the measured figures."""
+    from scenes import app
+
+    cls_name, module = _scene_class(name)
+    scene_cls = getattr(module, cls_name)
+    options = app.Options(particles=particles or scene_cls.default_particles,
+                          integrator=integrator or scene_cls.default_integrator, delta=scene_cls.default_delta)
+    scene = scene_cls(options)
+    script = app.ScriptedInput(scene_cls.script)
+    period = 1 + max([f for f, *_ in scene_cls.script.get("pointer", [])] +
+                     [f for *_, f in scene_cls.script.get("hold", [])] +
+                     [f for f, _ in scene_cls.script.get("keys", [])] + [0])
+    world = scene.world
+    result = {"scene": name, "particles": world.count, "integrator": world.integrator, "delta": world.delta,
+              "precision": tq.runtime.RUNTIME.precision, "arch": tq.runtime.RUNTIME.arch, "finite": True,
+              "diverged": None}
+    frame = 0
+
+    def one_frame():
+        nonlocal frame
+        inp = script.poll(frame % period)  # the scene's default input, replayed in a loop
+        scene.handle(inp, scene.view.to_world(inp.pointer), False)
+        scene.before_simulate(FRAME_DT)
+        world.simulate(FRAME_DT)
+        scene.after_simulate()
+        frame += 1
+
+    def finite() -> bool:
+        return bool(np.all(np.isfinite(world.positions())) and np.all(np.isfinite(world.velocities())))
+
+    start_ticks, rss_start, t0 = world.ticks, None, time.perf_counter()
+    try:
+        for _ in range(WARMUP_FRAMES):
+            one_frame()
+        start_ticks, rss_start = world.ticks, rss_mib()
+        t0 = last = time.perf_counter()
+        while world.ticks - start_ticks < ticks and result["finite"]:
+            one_frame()
+            now = time.perf_counter()
+            if now - last >= report_every:
+                last = now
+                done = world.ticks - start_ticks
+                result["finite"] = finite()
+                log(f"  {name}: {done:,} ticks, {done / (now - t0):,.0f} ticks/s, RSS {rss_mib():.1f} MiB, "
+                    f"{'finite' if result['finite'] else 'NOT FINITE'}", flush=True)
+        result["finite"] = result["finite"] and finite()
+    except tq.SimulationDiverged as err:
+        result.update(finite=False, diverged=str(err))
+    finally:
+        elapsed = time.perf_counter() - t0
+        result.update(ticks=world.ticks - start_ticks, frames=frame, seconds=round(elapsed, 3),
+                      simulated_s=round(world.tick_time, 3), rss_start_mib=None if rss_start is None else round(rss_start, 1),
+                      rss_end_mib=round(rss_mib(), 1))
+        scene.close()
+    result["ticks_per_s"] = round(result["ticks"] / result["seconds"], 1) if result["seconds"] else 0.0
+    result["rss_growth_mib"] = (round(result["rss_end_mib"] - result["rss_start_mib"], 1)
+                                if result["rss_start_mib"] is not None else None)
+    return result
+
+
+def table(results: list) -> str:
+    rows = ["| scene | particles | integrator | ticks | ticks/s | RSS start (MiB) | RSS end (MiB) | growth (MiB) | finite |",
+            "|---|---:|---|---:|---:|---:|---:|---:|---|"]
+    for r in results:
+        rows.append(f"| {r['scene']} | {r['particles']:,} | {r['integrator']} | {r['ticks']:,} | {r['ticks_per_s']:,.0f} "
+                    f"| {r['rss_start_mib']} | {r['rss_end_mib']} | {r['rss_growth_mib']} | "
+                    f"{'yes' if r['finite'] else 'NO: ' + (r['diverged'] or 'non-finite state')} |")
+    return "\n".join(rows)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = OneLineParser(prog="python -m taichi_quantum.soak", description=__doc__.split("\n\n")[0],
+                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scene", choices=SCENES + ("all",), default="all", help="which scene to soak (default all)")
+    p.add_argument("--ticks", type=_count(1), default=1_000_000, metavar="N",
+                   help="ticks per scene after warm-up (default 1,000,000)")
+    p.add_argument("--particles", type=_count(1), default=None, metavar="N",
+                   help="override the scenes' default particle counts")
+    p.add_argument("--integrator", choices=list(tq.INTEGRATORS), default=None,
+                   help="override the scenes' default integrators")
+    p.add_argument("--arch", choices=list(ARCHS), default="cpu", help="Taichi backend (default cpu)")
+    p.add_argument("--precision", choices=list(PRECISIONS), default="f32", help="real type (default f32, as the scenes)")
+    p.add_argument("--threads", type=_count(1), default=None, metavar="N", help="CPU threads (default: all)")
+    p.add_argument("--report-every", type=float, default=30.0, metavar="S", help="progress line every S seconds")
+    p.add_argument("--json", action="store_true", help="also print one JSON line per scene")
+    return p
+
+
+def main(argv=None) -> int:
+    p = build_parser()
+    args = p.parse_args(argv)
+    if not (math.isfinite(args.report_every) and args.report_every > 0):
+        p.error(f"argument --report-every: must be a positive number of seconds, got {args.report_every}")
+    try:
+        import scenes.app  # noqa: F401 (the soak runs the scenes' own set-ups)
+    except ImportError as err:
+        p.error(f"the scenes are not importable ({err}); run from the project's root")
+    tq.init(arch=args.arch, precision=args.precision, threads=args.threads)
+    results = []
+    for name in SCENES if args.scene == "all" else (args.scene,):
+        print(f"soak: {name} for {args.ticks:,} ticks ...", flush=True)
+        results.append(soak_scene(name, args.ticks, args.particles, args.integrator, args.report_every))
+        if args.json:
+            print(json.dumps(results[-1]), flush=True)
+    print(table(results))
+    return 0 if all(r["finite"] for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
