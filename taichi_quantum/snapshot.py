@@ -8,7 +8,7 @@
 * the settings (integrator and its solver settings, gravity and its switch, damping, ``delta``,
   ``max_ticks_per_frame``, ``check_every``, the divergence bound) and the clock: ``time`` and
   ``tick_time`` as exact fractions (numerator/denominator strings), ``ticks``, ``dropped_time``,
-  the acceleration-cache flag and leapfrog's velocity lead.
+  the acceleration-cache flag, leapfrog's velocity lead and the last tick's length.
 
 Scalars go into one JSON string (``meta``; Python writes floats with the shortest repr that reads
 back to the same double), arrays into their own members. Nothing is pickled: files are read with
@@ -130,7 +130,7 @@ def save(world, path) -> None:
         "energy_growth_limit": world.energy_growth_limit, "energy_reference": world._energy_reference,
         "time": _fraction_text(world._time), "tick_time": _fraction_text(world._tick_time),
         "ticks": world.ticks, "dropped_time": world.dropped_time,
-        "acc_valid": world._acc_valid, "lead": world._lead,
+        "acc_valid": world._acc_valid, "lead": world._lead, "last_dt": world._last_dt,
         "generators": kinds,
     }
     arrays["meta"] = np.array(json.dumps(meta))
@@ -298,6 +298,7 @@ def load(world_class, path):
                  ticks=r.value("ticks", integer, lambda t: t >= 0),
                  dropped_time=float(r.value("dropped_time", number, lambda t: _finite(t) and t >= 0)),
                  _acc_valid=r.value("acc_valid", (bool,)), _lead=float(r.value("lead", number, _finite)),
+                 _last_dt=r.optional("last_dt", number, lambda t: _finite(t) and t > 0),
                  _energy_reference=None if reference is None else float(reference))
     generators = _read_generators(r, count)
 

@@ -107,6 +107,28 @@ def test_settings_and_generators_round_trip(make_world, loaded, tmp_path):
             assert np.array_equal(getattr(mine, param), getattr(theirs, param)), param
 
 
+#: World attributes a snapshot restores, and those it rebuilds (fields, kernels, runtime bookkeeping)
+#: or saves in another form (the integrator by name, the solver by its settings).
+RESTORED = {"_count", "_inv_mass", "_charge", "_gravity", "_gravity_enabled", "_damping", "_delta",
+            "max_ticks_per_frame", "check_every", "_time", "_tick_time", "ticks", "dropped_time", "_acc_valid",
+            "_lead", "_last_dt", "_energy_growth_limit", "_energy_reference"}
+REBUILT = {"_generation", "_closed", "_state", "_np_real", "_generators", "_kernels", "_integrator", "_solver"}
+
+
+def test_every_world_attribute_is_restored(make_world, loaded, tmp_path):
+    """A new World attribute must be added to the snapshot (or to REBUILT, saying why)."""
+    world = build(make_world, "leapfrog")
+    advance(world, 12)  # past a divergence check: the energy reference is set
+    assert world._energy_reference is not None
+    world.save(tmp_path / "s.npz")
+    copy = loaded(tmp_path / "s.npz")
+    assert set(vars(world)) == RESTORED | REBUILT
+    for name in sorted(RESTORED):
+        mine, theirs = getattr(world, name), getattr(copy, name)
+        assert type(mine) is type(theirs) and np.array_equal(mine, theirs), name
+    assert copy.integrator == world.integrator
+
+
 def test_empty_world_round_trips(make_world, loaded, tmp_path):
     world = make_world(capacity=4)
     world.save(tmp_path / "e.npz")
