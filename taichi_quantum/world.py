@@ -63,8 +63,10 @@ class World:
     [0, 1], applied per tick as ``v *= damping ** dt`` so it does not depend on the tick length.
     delta: fixed tick length (s) for ``simulate``, or ``None`` for the all-frame mode.
     max_ticks_per_frame: cap on ticks per ``simulate`` call; time beyond it is dropped and counted
-    in ``dropped_time``. check_every: every this many ticks, check (on the device, one number back)
-    that the state is finite and raise :class:`SimulationDiverged` if not; 0 disables the check.
+    in ``dropped_time``. check_every: every this many ticks, check (on the device, one number back
+    per check) that the state is finite and that no particle's kinetic energy passed
+    ``energy_growth_limit`` times the world's energy scale, and raise :class:`SimulationDiverged` if
+    not (:meth:`check_divergence`); 0 disables the checks.
 
     Use ``close()`` (or ``with World(...) as world:``) to free the fields.
     """
