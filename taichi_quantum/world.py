@@ -509,6 +509,10 @@ class World:
         energy moving between particles, potential turning into kinetic, drag and damping never
         trigger it; an unstable step (energy growing by a constant factor every tick) does, long
         before the state overflows to inf. The fixed-order (``atomic_min``) result is deterministic.
+        Energy put in from outside on purpose can pass the bound: a particle in free fall without
+        drag gains ``(t / t_ref)^2`` times its energy at the reference time, so after about 1000
+        times that time it trips the default limit; call :meth:`reset_energy_reference` after such
+        input, or raise the limit.
         """
         n = self._count
         if not n or math.isinf(self._energy_growth_limit):
