@@ -726,7 +726,8 @@ class App:
                "paused": int(self.paused), "diverged": int(self.alert is not None),
                "image": os.path.basename(path) if path else ""}
         row.update(self.scene.stats())
-        self.rows.append(row)
+        if self.args.offscreen:  # a window may run for hours: its rows go only to --log
+            self.rows.append(row)
         if self._stats_file is None and self.args.log:
             self._stats_file = open(self.args.log, "w", newline="")
             self._writer = csv.DictWriter(self._stats_file, fieldnames=list(row))
