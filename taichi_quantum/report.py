@@ -82,8 +82,11 @@ def fmt(value, digits: int = 3) -> str:
 
 
 def table(headers: list[str], rows: list[list]) -> str:
+    def cell(value) -> str:
+        return fmt(value).replace("|", "\\|")  # a bare | would end the cell
+
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-    lines += ["| " + " | ".join(fmt(c) for c in row) + " |" for row in rows]
+    lines += ["| " + " | ".join(cell(c) for c in row) + " |" for row in rows]
     return "\n".join(lines)
 
 
@@ -174,15 +177,14 @@ def _orders_section(res) -> list[str]:
             cells.append("-" if o is None else _order(o["fitted"]) + ("" if o["ok"] else " (!)"))
         rows.append([problem.name] + cells)
     rows.append(["theory"] + [str(REGISTRY[n].order) for n in names])
-    notes = sorted({f"{o['integrator']} on {o['problem']}: expected {o['expected']}, {o['note']}"
-                    for o in res["orders"] if o["note"]})
+    notes = sorted({f"{o['integrator']} on {o['problem']}: {o['note']}" for o in res["orders"] if o["note"]})
     lines = ["## Fitted convergence orders", "",
              f"Least-squares slope of log(error) against log(dt) over the {FIT_POINTS} smallest steps whose "
              f"errors lie in [{FIT_WINDOW['f64'][0]:g}, {FIT_WINDOW['f64'][1]:g}] (float64; for the reference "
-             "problems the floor is raised to 100x the reference's own error). (!) marks a fit more than 0.2 away from the "
-             "order expected for that problem.", "", table(["problem"] + names, rows), ""]
+             "problems the floor is raised to 100x the reference's own error). (!) marks a fit more than 0.2 away from "
+             "the theory.", "", table(["problem"] + names, rows), ""]
     if notes:
-        lines += ["Deviations from the textbook order, and why:", ""] + [f"- {n}" for n in notes] + [""]
+        lines += ["Not fitted:", ""] + [f"- {n}" for n in notes] + [""]
     return lines
 
 
@@ -330,25 +332,22 @@ def _findings(res) -> list[str]:
     exact_ok = [o for o in res["orders"] if o["problem"] in ("oscillator", "orbit")]
     lines.append("- Fitted orders on the oscillator and the orbit: " + "; ".join(
         f"{o['integrator']} {_order(o['fitted'])} ({o['problem']})" for o in exact_ok) + ".")
-    bad = [o for o in res["orders"] if o["note"] and not o["note"].startswith("only")]
-    if bad:
-        lines.append("- " + "; ".join(f"{o['integrator']} on {o['problem']} shows order {_order(o['fitted'])} "
-                                      f"instead of {o['theory']}" for o in bad)
-                     + ": the engine's kick-drift integrators evaluate the drag at the half-step velocity.")
+    others = [o for o in res["orders"] if o["problem"] not in ("oscillator", "orbit")]
+    lines.append("- On drag (velocity-dependent force), the spring network and the charge cluster: " + "; ".join(
+        f"{o['integrator']} {_order(o['fitted'])} ({o['problem']})" for o in others) + ".")
     off = [o for o in res["orders"] if not o["ok"]]
-    if off:
-        lines.append("- Fits away from the expected order: " + "; ".join(
-            f"{o['integrator']} on {o['problem']} {_order(o['fitted'])} (expected {o['expected']}"
-            f"{', ' + o['note'] if o['note'] else ''})" for o in off) + ".")
+    lines.append("- Fits more than 0.2 away from the theory: " + ("; ".join(
+        f"{o['integrator']} on {o['problem']} {_order(o['fitted'])} (theory {o['theory']}"
+        f"{', ' + o['note'] if o['note'] else ''})" for o in off) if off else "none") + ".")
     first = res["problems"][0].name
     per_tick = {}
     for name in res["integrators"]:
         mine = [r for r in res["rows"] if r["problem"] == first and r["integrator"] == name and r["precision"] == "f64"]
-        if mine:
-            longest = max(mine, key=lambda r: r["steps"])
-            per_tick[name] = longest["seconds"] / longest["steps"]
-    line = (f"- Wall time per tick on the {first} ({len(res['problems'][0].x0)} particles, longest run of each "
-            "integrator), in microseconds: " + ", ".join(f"{n} {1e6 * t:.0f}" for n, t in per_tick.items()) + ".")
+        long_runs = [r["seconds"] / r["steps"] for r in mine if r["steps"] >= 256]
+        if long_runs:
+            per_tick[name] = float(np.median(long_runs))
+    line = (f"- Wall time per tick on the {first} ({len(res['problems'][0].x0)} particles, median over its runs of "
+            ">= 256 ticks), in microseconds: " + ", ".join(f"{n} {1e6 * t:.0f}" for n, t in per_tick.items()) + ".")
     if "euler" in per_tick and "rk4" in per_tick:
         line += (f" RK4 evaluates the forces 4 times per tick and costs {per_tick['rk4'] / per_tick['euler']:.2f}x "
                  "Euler's tick: the fixed cost of a tick (launching its kernel from Python) dominates.")

@@ -12,7 +12,7 @@ import pytest
 
 import taichi_quantum as tq
 from taichi_quantum.integrators import REGISTRY
-from taichi_quantum.studies.accuracy import expected_order, fit_order
+from taichi_quantum.studies.accuracy import fit_order
 from taichi_quantum.studies.stability import highest_frequency, predicted_z
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -52,13 +52,10 @@ def test_every_integrator_is_studied(quick_report):
 def test_fitted_orders_match_theory(quick_report):
     orders = _read(quick_report / "orders.csv")
     assert {o["problem"] for o in orders} >= {"oscillator", "drag", "orbit"}
+    assert len(orders) == 3 * len(tq.INTEGRATORS)
     for o in orders:
-        fitted = float(o["fitted"])
-        # The conservative problems must show the textbook order ...
-        if o["problem"] in ("oscillator", "orbit"):
-            assert abs(fitted - REGISTRY[o["integrator"]].order) <= 0.2, o
-        # ... and drag the expected one (kick-drift integrators lose an order, see accuracy.py).
-        assert abs(fitted - int(o["expected"])) <= 0.2, o
+        assert int(o["theory"]) == REGISTRY[o["integrator"]].order
+        assert abs(float(o["fitted"]) - int(o["theory"])) <= 0.2, o
 
 
 def test_amplification_matches_theory(quick_report):
@@ -72,7 +69,7 @@ def test_amplification_matches_theory(quick_report):
 def test_stiffness_limits_near_the_bound(quick_report):
     for r in _read(quick_report / "stiffness.csv"):
         if math.isfinite(float(r["k_predicted"])):
-            # a sweep in whole decades refined 3 times: within a factor 10^(1/8) of the prediction, give or
+            # a sweep in whole decades refined twice: within a factor 10^(1/4) of the prediction, give or
             # take the highest mode's share of the start energy
             assert 0.5 <= float(r["k_max_measured"]) / float(r["k_predicted"]) <= 2.0, r
 
@@ -88,7 +85,8 @@ def test_fit_order_recovers_a_known_slope():
     points = [(h, 3.0 * h ** 2) for h in (0.1, 0.05, 0.025, 0.0125)]
     assert fit_order(points, "f64")[0] == pytest.approx(2.0)
     assert math.isnan(fit_order(points[:2], "f64")[0])
-    assert expected_order("verlet", True)[0] == 1 and expected_order("verlet", False)[0] == 2
+    # only the finest points inside the window count: a pre-asymptotic coarse point is left out
+    assert fit_order([(0.4, 0.5)] + points + [(0.00625, 1e-13)], "f64")[0] == pytest.approx(2.0)
 
 
 def test_highest_frequency_of_a_chain():

@@ -23,21 +23,10 @@ FIT_WINDOW = {"f64": (1e-11, 0.2), "f32": (1e-4, 0.2)}
 FIT_POINTS = 4
 #: A sweep stops refining once the error is below this for two step counts in a row (rounding only).
 FLOOR = {"f64": 1e-12, "f32": 1e-6}
-#: Kick-drift integrators evaluate a velocity-dependent force at the half-step velocity (their
-#: cached acceleration), which costs one order on such problems; see ``expected_order``.
-HALF_STEP_VELOCITY = ("verlet", "leapfrog")
 
 
 def theory_order(integrator: str) -> int:
     return REGISTRY[integrator].order
-
-
-def expected_order(integrator: str, velocity_dependent: bool) -> tuple[int, str]:
-    """The order the engine should show, and why it differs from the textbook one (or "")."""
-    order = theory_order(integrator)
-    if velocity_dependent and integrator in HALF_STEP_VELOCITY and order > 1:
-        return 1, "drag evaluated at the half-step velocity (cached acceleration): one order lost"
-    return order, ""
 
 
 def _error(world, exact: np.ndarray) -> float:
@@ -48,6 +37,7 @@ def _error(world, exact: np.ndarray) -> float:
 
 
 def _timed_run(world, problem, dt: float, steps: int) -> float:
+    """Wall time (s) of ``steps`` ticks from the initial state."""
     world.respawn(problem.ids, problem.x0, problem.v0)
     start = time.perf_counter()
     for _ in range(steps):
@@ -74,13 +64,15 @@ def run_problem(problem, integrators, cfg, progress, precision: str) -> list[dic
                     progress.advance(f"{problem.name} {name}")
                     continue
                 dt = problem.end_time / steps
-                seconds = float(np.median([_timed_run(world, problem, dt, steps) for _ in range(cfg.repeats)]))
+                times = [_timed_run(world, problem, dt, steps) for _ in range(cfg.repeats)]
+                seconds = float(np.median(times))
                 error = _error(world, exact)
                 below_floor = below_floor + 1 if error < FLOOR[precision] else 0
                 too_long = seconds > cfg.max_run_seconds
                 rows.append({"problem": problem.name, "integrator": name, "precision": precision, "dt": dt,
                              "steps": steps, "error": error, "seconds": seconds,
-                             "force_evals": steps * REGISTRY[name].force_evals, "particles": len(problem.x0)})
+                             "force_evals": steps * REGISTRY[name].force_evals, "particles": len(problem.x0),
+                             "seconds_min": float(min(times))})
                 progress.advance(f"{problem.name} {name} n={steps}")
     finally:
         world.close()
@@ -102,7 +94,7 @@ def fit_order(points: list[tuple[float, float]], precision: str, lower: float | 
 
 
 def fit_orders(rows: list[dict], problems) -> list[dict]:
-    """Fitted order per (problem, integrator) in f64, with the theory and the expected order."""
+    """Fitted order per (problem, integrator) in f64, with the theory; ok when within 0.2 of it."""
     out = []
     for problem in problems:
         floor = 100 * problem.check["error_estimate"] if problem.check else None
@@ -111,12 +103,10 @@ def fit_orders(rows: list[dict], problems) -> list[dict]:
             points = [(r["dt"], r["error"]) for r in rows
                       if r["problem"] == problem.name and r["integrator"] == name and r["precision"] == "f64"]
             fitted, used = fit_order(points, "f64", floor)
-            expected, note = expected_order(name, problem.velocity_dependent)
-            if math.isnan(fitted):
-                note = f"only {used} points in the fit window"
-            ok = not math.isnan(fitted) and abs(fitted - expected) <= 0.2
+            note = f"only {used} points in the fit window" if math.isnan(fitted) else ""
+            ok = not math.isnan(fitted) and abs(fitted - theory_order(name)) <= 0.2
             out.append({"problem": problem.name, "integrator": name, "fitted": fitted, "points": used,
-                        "theory": theory_order(name), "expected": expected, "ok": ok, "note": note})
+                        "theory": theory_order(name), "ok": ok, "note": note})
     return out
 
 

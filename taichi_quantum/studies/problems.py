@@ -29,12 +29,11 @@ GRAVITY = (0.0, -9.81)
 class Problem:
     """One problem: ``make_world()`` returns a fresh world in the initial state (positions ``x0``,
     velocities ``v0`` of the particles ``ids``); ``solution(world)`` the positions (n, 2) at
-    ``end_time``. ``velocity_dependent``: some force depends on the velocity (drag)."""
+    ``end_time``."""
 
     name: str
     title: str
     end_time: float
-    velocity_dependent: bool
     reference: str  # "exact" or "reference"
     x0: np.ndarray
     v0: np.ndarray
@@ -93,7 +92,7 @@ def oscillator(count: int, rng: np.random.Generator) -> Problem:
         wt = (w * end)[:, None]
         return x0 * np.cos(wt) + v0 / w[:, None] * np.sin(wt)
 
-    return Problem("oscillator", "harmonic oscillator (exact)", end, False, "exact", x0, v0, build, exact)
+    return Problem("oscillator", "harmonic oscillator (exact)", end, "exact", x0, v0, build, exact)
 
 
 def drag(count: int, rng: np.random.Generator) -> Problem:
@@ -112,7 +111,7 @@ def drag(count: int, rng: np.random.Generator) -> Problem:
         v_inf = np.asarray(GRAVITY)[None, :] * tau
         return x0 + v_inf * end + (v0 - v_inf) * tau * (1.0 - np.exp(-end / tau))
 
-    return Problem("drag", "linear drag with gravity (exact)", end, True, "exact", x0, v0, build, exact,
+    return Problem("drag", "linear drag with gravity (exact)", end, "exact", x0, v0, build, exact,
                    gravity=True)
 
 
@@ -134,7 +133,7 @@ def orbit(count: int, rng: np.random.Generator) -> Problem:
         angle = phase + omega * end
         return np.stack([r * np.cos(angle), r * np.sin(angle)], axis=1)
 
-    return Problem("orbit", "circular orbit around a fixed charge (exact)", end, False, "exact", x0, v0,
+    return Problem("orbit", "circular orbit around a fixed charge (exact)", end, "exact", x0, v0,
                    build, exact)
 
 
@@ -163,7 +162,7 @@ def network(side: int, rng: np.random.Generator) -> Problem:
         world.add_particles(x0, v0, masses=masses)
         world.add(tq.Spring(pairs, stiffness=stiffness, rest_length=rest))
 
-    return Problem("network", f"nonlinear spring network {side}x{side} (reference)", 1.0, False, "reference",
+    return Problem("network", f"nonlinear spring network {side}x{side} (reference)", 1.0, "reference",
                    x0, v0, build, gravity=True)
 
 
@@ -179,7 +178,7 @@ def cluster(count: int, rng: np.random.Generator) -> Problem:
         world.add(tq.FixedSpring(ids, anchors=np.zeros((count, 2)), stiffness=4.0, rest_length=0.0))
         world.add(tq.Magnetism(ids, k=0.05, eps=1e-2))
 
-    return Problem("cluster", f"{count} like charges in a harmonic trap (reference)", 2.0, False, "reference",
+    return Problem("cluster", f"{count} like charges in a harmonic trap (reference)", 2.0, "reference",
                    x0, v0, build)
 
 
