@@ -50,7 +50,11 @@ class ParticleState:
         self.charge = ti.field(real)
         self.e_kin = ti.field(real)
         self.e_pot = ti.field(real)
-        fb.dense(ti.i, slots).place(self.inv_mass, self.charge, self.e_kin, self.e_pot)
+        # One array each for the hot per-particle scalars: a tick that reads inv_mass (or the
+        # all-pairs loop that reads charge) moves 4 bytes per particle, not a 16-byte struct.
+        fb.dense(ti.i, slots).place(self.inv_mass)
+        fb.dense(ti.i, slots).place(self.charge)
+        fb.dense(ti.i, slots).place(self.e_kin, self.e_pot)
         self.render = ti.Vector.field(dim, ti.f32)
         fb.dense(ti.i, slots).place(self.render)
         self.gravity = ti.Vector.field(dim, real)  # the effective gravity (zero when switched off)
