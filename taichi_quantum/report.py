@@ -343,11 +343,11 @@ def _findings(res) -> list[str]:
     per_tick = {}
     for name in res["integrators"]:
         mine = [r for r in res["rows"] if r["problem"] == first and r["integrator"] == name and r["precision"] == "f64"]
-        long_runs = [r["seconds"] / r["steps"] for r in mine if r["steps"] >= 256]
+        long_runs = [r["seconds_min"] / r["steps"] for r in mine if r["steps"] >= 256]
         if long_runs:
             per_tick[name] = float(np.median(long_runs))
-    line = (f"- Wall time per tick on the {first} ({len(res['problems'][0].x0)} particles, median over its runs of "
-            ">= 256 ticks), in microseconds: " + ", ".join(f"{n} {1e6 * t:.0f}" for n, t in per_tick.items()) + ".")
+    line = (f"- Wall time per tick on the {first} ({len(res['problems'][0].x0)} particles; per run of >= 256 ticks "
+            "the fastest of its repeats, the median over those runs), in microseconds: " + ", ".join(f"{n} {1e6 * t:.0f}" for n, t in per_tick.items()) + ".")
     if "euler" in per_tick and "rk4" in per_tick:
         line += (f" RK4 evaluates the forces 4 times per tick and costs {per_tick['rk4'] / per_tick['euler']:.2f}x "
                  "Euler's tick: the fixed cost of a tick (launching its kernel from Python) dominates.")
