@@ -28,7 +28,11 @@ intermediate stages never go through memory).
 
 import taichi as ti
 
+from .runtime import RUNTIME
 from .state import ParticleState
+
+#: Worlds up to this capacity run their tick loops serially on the CPU (see ``StageKernels``).
+SERIAL_CAPACITY = 128
 
 
 class StageKernels:
@@ -42,6 +46,9 @@ class StageKernels:
 
     def __init__(self, state: ParticleState, generators: tuple):
         self.fused = fused = not any(g.coupled for g in generators)
+        # A tiny world's tick is all launch overhead: each parallel loop costs a wake-up of the
+        # thread pool (~15 us here), so on the CPU its loops run on the launching thread instead.
+        self.serial = serial = RUNTIME.arch == "cpu" and state.capacity <= SERIAL_CAPACITY
         real, dim = state.real, state.dim
         x, v, a, inv_mass, gravity = state.x, state.v, state.a, state.inv_mass, state.gravity
 
@@ -59,6 +66,7 @@ class StageKernels:
         # -- stages (each a parallel loop over the particles) ---------------------------------
         @ti.func
         def stage_accelerations(n, s):
+            ti.loop_config(serialize=serial)
             for i in range(n):
                 a[s, i] = accel(i, x[s, i], v[s, i], s)
 
@@ -66,6 +74,7 @@ class StageKernels:
         def stage_euler_to(n, s, h):
             """a[s] at stage s, then Euler from the base state by h to stage s + 1. The positions
             written (row s + 1) are not the ones read (row s), so this is race-free in one loop."""
+            ti.loop_config(serialize=serial)
             for i in range(n):
                 ai = accel(i, x[s, i], v[s, i], s)
                 a[s, i] = ai
@@ -74,6 +83,7 @@ class StageKernels:
 
         @ti.func
         def stage_euler_update(n, dt, damp, semi: ti.template()):
+            ti.loop_config(serialize=serial)
             for i in range(n):
                 xi, vi = x[0, i], v[0, i]
                 ai = accel(i, xi, vi, 0) if ti.static(fused) else a[0, i]
@@ -89,6 +99,7 @@ class StageKernels:
         @ti.func
         def stage_drift(n, dt, kick):
             """v += kick * a (the cached acceleration at x), then x += dt v."""
+            ti.loop_config(serialize=serial)
             for i in range(n):
                 vi = v[0, i] + kick * a[0, i]
                 v[0, i] = vi
@@ -100,6 +111,7 @@ class StageKernels:
             dt/2 here; velocity-dependent forces (drag) see it extrapolated to x's time with the
             cached acceleration (predict = dt/2): O(dt^2) instead of O(dt), which keeps Verlet and
             leapfrog second order under drag. Position-only forces ignore the velocity."""
+            ti.loop_config(serialize=serial)
             for i in range(n):
                 ai = accel(i, x[0, i], v[0, i] + predict * a[0, i], 0)
                 a[0, i] = ai
@@ -108,6 +120,7 @@ class StageKernels:
         @ti.func
         def stage_drift_accel_kick(n, dt, kick0, kick1, predict, damp):
             """drift and accel_kick in one loop, for per-particle forces only."""
+            ti.loop_config(serialize=serial)
             for i in range(n):
                 a_old = a[0, i]
                 vi = v[0, i] + kick0 * a_old
@@ -133,6 +146,7 @@ class StageKernels:
         @ti.kernel
         def midpoint(n: ti.i32, dt: real, damp: real):
             stage_euler_to(n, 0, dt / 2)
+            ti.loop_config(serialize=serial)
             for i in range(n):
                 a1 = accel(i, x[1, i], v[1, i], 1)
                 x[0, i] += dt * v[1, i]
@@ -151,6 +165,7 @@ class StageKernels:
         def rk4(n: ti.i32, dt: real, damp: real):
             if ti.static(fused):
                 # Per-particle forces only: the four stages stay in registers.
+                ti.loop_config(serialize=serial)
                 for i in range(n):
                     x0, v0 = x[0, i], v[0, i]
                     a0 = accel(i, x0, v0, 0)
@@ -166,6 +181,7 @@ class StageKernels:
                 stage_euler_to(n, 0, dt / 2)
                 stage_euler_to(n, 1, dt / 2)
                 stage_euler_to(n, 2, dt)
+                ti.loop_config(serialize=serial)
                 for i in range(n):
                     a3 = accel(i, x[3, i], v[3, i], 3)
                     x[0, i] += dt / 6 * (v[0, i] + 2 * v[1, i] + 2 * v[2, i] + v[3, i])
