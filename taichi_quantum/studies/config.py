@@ -45,7 +45,7 @@ class StudyConfig:
 FULL = StudyConfig(name="full", particles=256, network_side=6, cluster_size=12, min_steps=8, levels=9,
                    repeats=3, max_run_seconds=2.0, stability_ticks=2000, stiff_ticks=1000, stiff_sweep_decades=0.5,
                    stiff_bisections=6, extreme_ticks=240, extreme_integrators=None, extreme_cases=None,
-                   long_ticks=50_000, long_seconds=20.0, f32_problems=("oscillator",))
+                   long_ticks=50_000, long_seconds=60.0, f32_problems=("oscillator",))
 
 QUICK = StudyConfig(name="quick", particles=32, network_side=0, cluster_size=0, min_steps=8, levels=7,
                     repeats=1, max_run_seconds=0.5, stability_ticks=2000, stiff_ticks=200, stiff_sweep_decades=1.0,
