@@ -40,8 +40,10 @@ class StageKernels:
 
     Each integrator's tick is *one* kernel launch: its stages are consecutive top-level loops of
     that kernel, which Taichi runs as parallel tasks one after the other (a barrier between them),
-    so a tick pays Python's launch overhead once. Built again (recompiled on first use) only when a
-    generator is added; every run-time parameter is a kernel argument or a field.
+    so a tick pays Python's launch overhead once (in worlds of at most ``SERIAL_CAPACITY`` particles
+    the loops run serially on the CPU: waking the thread pool would cost more than the work).
+    Built again (recompiled on first use) only when a generator is added; every run-time parameter
+    is a kernel argument or a field.
     """
 
     def __init__(self, state: ParticleState, generators: tuple):
