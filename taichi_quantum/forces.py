@@ -362,7 +362,9 @@ class FixedSpring(ForceGenerator, _SpringLaw):
         self.stiffness_field = ti.field(self._real)
         self.rest_field = ti.field(self._real)
         self.entry = ti.field(ti.i32)
-        fb.dense(ti.i, m).place(self.anchor_field, self.stiffness_field, self.rest_field, self.entry)
+        fb.dense(ti.i, m).place(self.anchor_field, self.stiffness_field, self.rest_field)
+        # an i32 member beside f64 ones in one place() overlaps on Taichi's Vulkan backend
+        fb.dense(ti.i, m).place(self.entry)
         self.offsets = ti.field(ti.i32)
         fb.dense(ti.i, padded_length(capacity + 1)).place(self.offsets)
         self._capacity = capacity
@@ -468,14 +470,35 @@ class _CoulombLaw:
 
     @ti.func
     def coulomb_energy(self, d, kqq, eps):
+        # pi/2 - atan(r / sqrt(eps)) = atan(sqrt(eps) / r) for r > 0: no cancellation at large r
         r = d.norm()
         u = ti.cast(0.0, self._real)
         if eps > 0:
             root = ti.sqrt(eps)
-            u = kqq / root * (0.5 * math.pi - ti.atan2(r, root))
+            angle = ti.cast(0.5 * math.pi, self._real)
+            if r > 0:
+                angle = self.atan_positive(root / r)
+            u = kqq / root * angle
         elif r > 0:
             u = kqq / r
         return u
+
+    @ti.func
+    def atan_positive(self, x):
+        """atan(x) for x > 0 in plain arithmetic: SPIR-V (Vulkan) has atan only for 32-bit floats.
+        atan(x) = pi/2 - atan(1/x) maps x into [0, 1]; two half-angle steps
+        atan(y) = 2 atan(y / (1 + sqrt(1 + y^2))) bring it below tan(pi/16) ~ 0.199, where the Taylor
+        series y - y^3/3 + ... converges to double precision in 12 terms."""
+        flip = x > 1
+        y = 1 / x if flip else x
+        for _ in ti.static(range(2)):
+            y = y / (1 + ti.sqrt(1 + y * y))
+        y2 = y * y
+        series = ti.cast(0.0, self._real)
+        for k in ti.static(range(11, -1, -1)):
+            series = (1.0 if k % 2 == 0 else -1.0) / (2 * k + 1) + y2 * series
+        angle = 4 * y * series
+        return ti.cast(0.5 * math.pi, self._real) - angle if flip else angle
 
     def _write_params(self):
         self.k_field[None] = self._k

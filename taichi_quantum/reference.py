@@ -31,7 +31,8 @@ def _coulomb_coeff(d: np.ndarray, kqq, eps) -> np.ndarray:
 def _coulomb_energy(r, kqq, eps):
     if eps > 0:
         root = math.sqrt(eps)
-        return kqq / root * (math.pi / 2 - np.arctan(r / root))
+        with np.errstate(divide="ignore"):
+            return kqq / root * np.where(r > 0, np.arctan(root / np.where(r > 0, r, 1.0)), math.pi / 2)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(r > 0, kqq / r, 0.0)
 

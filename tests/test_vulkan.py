@@ -14,19 +14,10 @@ import taichi as ti
 
 import taichi_quantum as tq
 from taichi_quantum.reference import Reference
-from taichi_quantum.runtime import RUNTIME
 
 from helpers import EXPLICIT
 
 pytestmark = pytest.mark.vulkan
-
-#: Taichi 1.7.4's SPIR-V layout bug: one ``place()`` mixing 8-byte and 4-byte members (f64 and i32)
-#: makes elements overlap on Vulkan (``fb.dense(ti.i, 4).place(f64_field, i32_field)`` reads back
-#: 0.5 as 0.5000000000000001). FixedSpring places its i32 ``entry`` beside its f64 anchors, so in f64
-#: on Vulkan it reads corrupt anchors and entries. Strict: once forces.py places ``entry`` on its own
-#: these tests pass and the marker must go.
-FIXED_SPRING_F64_BUG = pytest.mark.xfail(
-    strict=True, reason="forces.FixedSpring mixes f64 and i32 in one place(): Taichi's Vulkan layout bug")
 
 #: Agreement with the float64 reference after 40 ticks, relative to the state's scale.
 TOLERANCE = {"f32": 2e-4, "f64": 1e-11}
@@ -59,7 +50,7 @@ def vulkan(request):
         tq.init(arch="cpu", precision="f64")
 
 
-def random_world(make_world, rng, integrator: str, fixed_springs: bool = True, n: int = 12):
+def random_world(make_world, rng, integrator: str, n: int = 12):
     """A small world with every generator on random particles, one particle fixed (mass inf)."""
     world = make_world(capacity=n, integrator=integrator, damping=0.6, gravity=rng.uniform(-3, 3, 2))
     masses = rng.uniform(0.5, 2.0, n)
@@ -69,27 +60,17 @@ def random_world(make_world, rng, integrator: str, fixed_springs: bool = True, n
     ids = world.add_particles(rng.uniform(-1, 1, (n, 2)), velocities, masses=masses, charges=rng.uniform(-1, 1, n))
     world.add(tq.Drag(ids[:6], k1=rng.uniform(0, 0.3, 6), k2=0.1))
     world.add(tq.Spring(np.array([[0, 1], [1, 2], [3, 4], [2, 5], [4, n - 1]]), stiffness=rng.uniform(1, 20, 5)))
-    if fixed_springs:
-        world.add(tq.FixedSpring(ids[6:9], anchors=rng.uniform(-1, 1, (3, 2)), stiffness=3.0, rest_length=0.2))
+    world.add(tq.FixedSpring(ids[6:9], anchors=rng.uniform(-1, 1, (3, 2)), stiffness=3.0, rest_length=0.2))
     world.add(tq.Magnetism(ids[4:], k=0.05, eps=1e-2))
     world.add(tq.FixedMagnetism(ids[:5], position=rng.uniform(-1, 1, 2), charge=-1.0, k=0.05, eps=1e-2))
-    if RUNTIME.precision == "f64":
-        # the energy criterion's reference needs energy(), which does not compile in f64 on Vulkan
-        # with magnetism (see test_energy_and_divergence_check_with_magnetism); finiteness is checked
-        world.energy_growth_limit = math.inf
     return world
 
 
 @pytest.mark.parametrize("integrator", EXPLICIT)
 def test_random_world_matches_reference(vulkan, make_world, rng, integrator):
-    """Every generator (in f64 all but FixedSpring, see the next test) against the NumPy oracle."""
-    check_against_reference(random_world(make_world, rng, integrator, fixed_springs=vulkan == "f32"), vulkan)
-
-
-def test_fixed_springs_match_reference(vulkan, make_world, rng, request):
-    if vulkan == "f64":
-        request.applymarker(FIXED_SPRING_F64_BUG)
-    check_against_reference(random_world(make_world, rng, "rk4", fixed_springs=True), vulkan)
+    """Every generator against the NumPy oracle (FixedSpring's layout and the Coulomb energy's atan
+    were once broken in f64 on Vulkan: see SLOT_ALIGN in state.py and atan_positive in forces.py)."""
+    check_against_reference(random_world(make_world, rng, integrator), vulkan)
 
 
 def check_against_reference(world, precision: str) -> None:
@@ -104,13 +85,9 @@ def check_against_reference(world, precision: str) -> None:
     assert np.abs(world.positions() - x0).max() > 1e-3  # it did move
 
 
-def test_energy_and_divergence_check_with_magnetism(vulkan, make_world, rng, request):
+def test_energy_and_divergence_check_with_magnetism(vulkan, make_world, rng):
     """energy() (and so the divergence check's energy reference) compiles and agrees on Vulkan."""
-    if vulkan == "f64":
-        request.applymarker(pytest.mark.xfail(strict=True, raises=RuntimeError, reason=(
-            "the softened Coulomb potential uses ti.atan2, which SPIR-V (GLSL.std.450) has only for "
-            "16/32-bit floats: the energy kernel does not compile in f64 on Vulkan")))
-    world = random_world(make_world, rng, "rk4", fixed_springs=vulkan == "f32")
+    world = random_world(make_world, rng, "rk4")
     world.energy_growth_limit = 1e6
     ref = Reference.from_world(world)
     for key, value in world.energy().items():
@@ -121,7 +98,7 @@ def test_energy_and_divergence_check_with_magnetism(vulkan, make_world, rng, req
 
 def test_bitwise_determinism(vulkan, make_world):
     def run():
-        world = random_world(make_world, np.random.default_rng(5), "rk4", fixed_springs=vulkan == "f32")
+        world = random_world(make_world, np.random.default_rng(5), "rk4")
         for _ in range(30):
             world.simulate(1 / 60)
         return world.positions().tobytes() + world.velocities().tobytes() + world.render_positions().tobytes()
@@ -176,7 +153,7 @@ def test_divergence_is_detected(vulkan, make_world):
 
 
 def test_snapshot_continues_bitwise(vulkan, make_world, rng, tmp_path):
-    world = random_world(make_world, rng, "leapfrog", fixed_springs=vulkan == "f32")
+    world = random_world(make_world, rng, "leapfrog")
     for _ in range(5):
         world.simulate(1 / 60)
     world.save(tmp_path / "s.npz")
