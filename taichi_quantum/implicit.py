@@ -47,6 +47,7 @@ are allocated on the first implicit tick and freed by ``World.close()``.
 import math
 import warnings
 
+import numpy as np
 import taichi as ti
 
 from . import _checks
@@ -178,7 +179,11 @@ class ImplicitSolver:
                 iterations += 1
                 if not math.isfinite(residual):
                     break
-        converged = residual <= self._tolerance  # False for NaN
+        if not math.isfinite(residual):
+            # The system itself is not finite (the forces overflowed): applying the last iterate
+            # would freeze an absurd state, so this is a divergence, not a slow solve.
+            self._diverged(world, n, iterations, residual)
+        converged = residual <= self._tolerance
         self.iterations, self.residual, self.converged = iterations, residual, converged
         if not converged:
             self.failures += 1
@@ -189,6 +194,17 @@ class ImplicitSolver:
             warnings.warn(f"implicit_euler: CG stopped at relative residual {residual:.3g} after {iterations} "
                           f"iterations (tolerance {self._tolerance:.3g}) at tick {world.ticks}; the tick "
                           "used the last iterate", ConvergenceWarning, stacklevel=5)
+
+
+    def _diverged(self, world, n: int, iterations: int, residual: float) -> None:
+        from .world import SimulationDiverged  # world imports this module
+
+        self.iterations, self.residual, self.converged = iterations, residual, False
+        self.failures += 1
+        speed = np.nan_to_num(np.linalg.norm(world._state.read_rows(n, world._state.v), axis=1), nan=np.inf)
+        raise SimulationDiverged(world.ticks, world.tick_time, int(np.argmax(speed)),
+                                 "the state had already blown up (its forces overflow); the tick was not applied",
+                                 "non_finite", "makes the implicit step's linear system non-finite")
 
 
 class _SolverFields:

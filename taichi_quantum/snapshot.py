@@ -128,6 +128,7 @@ def save(world, path) -> None:
         "damping": world._damping, "delta": world._delta,
         "max_ticks_per_frame": world.max_ticks_per_frame, "check_every": world.check_every,
         "energy_growth_limit": world.energy_growth_limit, "energy_reference": world._energy_reference,
+        "energy_reference_due": world._energy_reference_due,
         "time": _fraction_text(world._time), "tick_time": _fraction_text(world._tick_time),
         "ticks": world.ticks, "dropped_time": world.dropped_time,
         "acc_valid": world._acc_valid, "lead": world._lead, "last_dt": world._last_dt,
@@ -299,7 +300,8 @@ def load(world_class, path):
                  dropped_time=float(r.value("dropped_time", number, lambda t: _finite(t) and t >= 0)),
                  _acc_valid=r.value("acc_valid", (bool,)), _lead=float(r.value("lead", number, _finite)),
                  _last_dt=r.optional("last_dt", number, lambda t: _finite(t) and t > 0),
-                 _energy_reference=None if reference is None else float(reference))
+                 _energy_reference=None if reference is None else float(reference),
+                 _energy_reference_due=r.value("energy_reference_due", (bool,)))
     generators = _read_generators(r, count)
 
     # Everything is checked: now build. The World constructor and setters re-check the settings;

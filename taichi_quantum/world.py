@@ -112,7 +112,8 @@ class World:
         self._lead = 0.0  # leapfrog: how far (s) the stored velocity leads the positions
         self._last_dt = delta  # length of the last tick (for divergence messages)
         self._energy_growth_limit = DEFAULT_ENERGY_GROWTH_LIMIT
-        self._energy_reference = None  # J; taken at the next check (see check_energy)
+        self._energy_reference = None  # J (see check_energy)
+        self._energy_reference_due = True  # take it at the start of the next tick
         self._solver = ImplicitSolver()  # implicit_euler's settings and fields: kept across switches
         self._write_gravity()
 
@@ -342,6 +343,7 @@ class World:
         self._write(ids, x, v, inv_m, q)
         self._count += k
         self._energy_reference = None
+        self._energy_reference_due = True
         return ids
 
     def respawn(self, ids, positions, velocities=None, masses=None, charges=None) -> None:
@@ -396,6 +398,7 @@ class World:
         self._generators.append(generator)
         self._kernels = None
         self._energy_reference = None
+        self._energy_reference_due = True
         return generator
 
     # -- the clock ---------------------------------------------------------------------------------
@@ -408,6 +411,8 @@ class World:
 
     def _tick(self, dt: float) -> None:
         n = self._count
+        if self._energy_reference_due and self.check_every:
+            self._take_energy_reference()  # before the tick: a blow-up in the first ticks counts
         if n:
             damp = self._damping ** dt  # v(t + dt) = v(t) * damping^dt: exact for v' = ln(damping) v
             self._integrator.step(self, self.stage_kernels, n, dt, damp)
@@ -490,14 +495,16 @@ class World:
     def energy_reference(self) -> float | None:
         """The energy scale (J) the growth limit is relative to: ``sum_i (K_i + |U_i|)`` over the
         particles (kinetic energy and each particle's share of the potential energy, as in
-        :meth:`energy`), taken at the first check after particles or generators were added or
-        :meth:`reset_energy_reference` was called; ``None`` until then (or while it is zero)."""
+        :meth:`energy`), taken at the start of the first tick after particles or generators were
+        added or :meth:`reset_energy_reference` was called (``respawn`` keeps it); ``None`` until then
+        (or while it is zero)."""
         return self._energy_reference
 
     def reset_energy_reference(self) -> None:
-        """Take the energy reference again at the next check (e.g. after a scene's reset or after
-        putting much energy in on purpose)."""
+        """Take the energy reference again at the start of the next tick (e.g. after a scene's reset
+        or after putting much energy in on purpose)."""
         self._energy_reference = None
+        self._energy_reference_due = True
 
     def check_energy(self) -> None:
         """Raise :class:`SimulationDiverged` if a particle's kinetic energy ``m |v|^2 / 2`` exceeds
@@ -518,10 +525,7 @@ class World:
         if not n or math.isinf(self._energy_growth_limit):
             return
         if self._energy_reference is None:
-            self.energy()
-            scale = math.fsum(self._state.e_kin.to_numpy()[:n].tolist() +
-                              np.abs(self._state.e_pot.to_numpy()[:n]).tolist())
-            self._energy_reference = scale if math.isfinite(scale) and scale > 0 else None
+            self._take_energy_reference()
             return
         bound = self._energy_growth_limit * self._energy_reference
         first = self._state.first_above_kinetic(n, bound)
@@ -531,6 +535,17 @@ class World:
             detail = (f"has kinetic energy {0.5 * float(v @ v) / w:.3g} J, above energy_growth_limit "
                       f"{self._energy_growth_limit:.3g} x the reference energy {self._energy_reference:.3g} J")
             raise SimulationDiverged(self.ticks, self.tick_time, int(first), self._likely_cause(), "energy", detail)
+
+    def _take_energy_reference(self) -> None:
+        """Set ``energy_reference`` to the current energy scale (None while it is zero)."""
+        self._energy_reference_due = False
+        n = self._count
+        if not n or math.isinf(self._energy_growth_limit):
+            return
+        self.energy()
+        scale = math.fsum(self._state.e_kin.to_numpy()[:n].tolist() +
+                          np.abs(self._state.e_pot.to_numpy()[:n]).tolist())
+        self._energy_reference = scale if math.isfinite(scale) and scale > 0 else None
 
     def _likely_cause(self) -> str:
         """Compare the stiffest spring's k dt^2 / m with the integrator's linear-stability bound."""

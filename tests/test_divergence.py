@@ -107,3 +107,29 @@ def test_check_every_zero_disables_every_check(make_world):
     assert not np.all(np.isfinite(world.positions()))
     with pytest.raises(tq.SimulationDiverged):
         world.check_divergence()  # an explicit call still checks
+
+
+def test_a_blow_up_in_the_first_ticks_is_caught(make_world):
+    """The energy reference is taken before the first tick, so a blow-up that starts at once is
+    measured against the initial energy (like charges 1e-6 m apart without softening)."""
+    world = make_world(capacity=2, integrator="semi_implicit_euler", gravity_enabled=False, check_every=10)
+    ids = world.add_particles(np.array([[0.0, 0.0], [1e-6, 0.0]]), charges=1.0)
+    world.add(tq.Magnetism(ids, k=1.0, eps=0.0))
+    with pytest.raises(tq.SimulationDiverged) as info:
+        for _ in range(10):
+            world.tick(1 / 240)
+    assert info.value.reason == "energy" and info.value.tick == 10
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_implicit_euler_reports_an_overflowing_state(make_world):
+    """A state whose forces overflow is a divergence for the implicit step too (it used to keep the
+    last CG iterate and freeze an absurd state)."""
+    world = make_world(capacity=1, integrator="implicit_euler", gravity_enabled=False, check_every=0)
+    world.add_particles(np.zeros((1, 2)), np.array([[1e4, 0.0]]))
+    world.add(tq.Drag([0], k1=0.0, k2=1.0))
+    world.add(tq.FixedSpring([0], anchors=np.zeros((1, 2)), stiffness=1.0))
+    with pytest.raises(tq.SimulationDiverged, match="implicit") as info:
+        for _ in range(200):
+            world.tick(1 / 240)
+    assert info.value.particle == 0

@@ -111,7 +111,7 @@ def test_settings_and_generators_round_trip(make_world, loaded, tmp_path):
 #: or saves in another form (the integrator by name, the solver by its settings).
 RESTORED = {"_count", "_inv_mass", "_charge", "_gravity", "_gravity_enabled", "_damping", "_delta",
             "max_ticks_per_frame", "check_every", "_time", "_tick_time", "ticks", "dropped_time", "_acc_valid",
-            "_lead", "_last_dt", "_energy_growth_limit", "_energy_reference"}
+            "_lead", "_last_dt", "_energy_growth_limit", "_energy_reference", "_energy_reference_due"}
 REBUILT = {"_generation", "_closed", "_state", "_np_real", "_generators", "_kernels", "_integrator", "_solver"}
 
 
