@@ -23,6 +23,7 @@ import numpy as np  # noqa: E402
 import taichi as ti  # noqa: E402
 
 import taichi_quantum as tq  # noqa: E402
+from taichi_quantum.cli import check_output_folder  # noqa: E402
 from taichi_quantum.runtime import ARCHS, PRECISIONS  # noqa: E402
 
 #: Environment variable that picks the renderer like ``--renderer`` (the flag wins).
@@ -848,6 +849,7 @@ def parse_args(scene_cls, argv=None) -> argparse.Namespace:
     """Parse and check the command line; bad input prints one line and exits with status 2."""
     p = build_parser(scene_cls)
     args = p.parse_args(argv)
+    check_output_folder(p, args.out)
     if args.renderer is None:
         env = os.environ.get(RENDERER_ENV, "auto") or "auto"
         if env not in RENDERERS:

@@ -16,6 +16,8 @@ import sys
 import tempfile
 import time
 
+from taichi_quantum.cli import check_output_folder
+
 from .app import OneLineParser
 
 SCENES = ("fountain", "charges", "springs")
@@ -47,6 +49,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help="folder for the frames (default a temporary folder)")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
     args = p.parse_args(argv)
+    if args.out is not None:
+        check_output_folder(p, args.out)
     names = [s for s in args.scenes.split(",") if s]
     if any(n not in SCENES for n in names):
         p.error(f"--scenes must name some of {', '.join(SCENES)}, got {args.scenes!r}")

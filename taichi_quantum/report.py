@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import taichi_quantum as tq
+from taichi_quantum.cli import check_output_folder
 from taichi_quantum.integrators import REGISTRY
 from taichi_quantum.studies import FULL, QUICK, plots
 from taichi_quantum.studies.accuracy import FIT_POINTS, FIT_WINDOW, fastest, fit_orders, run_problem
@@ -54,8 +55,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help=f"ticks of the long energy-drift run, with no time cap (default: {QUICK.long_ticks} "
                              f"quick, {FULL.long_ticks} full, each cut short after {FULL.long_seconds:g} s)")
     args = parser.parse_args(argv)
-    if args.out.exists() and not args.out.is_dir():
-        parser.error(f"--out {args.out} exists and is not a folder")
+    check_output_folder(parser, args.out)
     return args
 
 

@@ -51,15 +51,6 @@ def cases(tmp: Path) -> dict:
     return out
 
 
-#: Cases that fail at the time of writing (a traceback after start-up instead of a one-line
-#: rejection): the owners of these tools must check the output folder before running. Strict, so
-#: the entry must be removed when the tool is fixed.
-KNOWN_BROKEN = {
-    "scenes.fountain unwritable out", "scenes.charges unwritable out", "scenes.springs unwritable out",
-    "taichi_quantum.report unwritable out", "taichi_quantum.bench unwritable output", "scenes.measure unwritable out",
-}
-
-
 def _available(module: str) -> bool:
     return (ROOT / (module.replace(".", "/") + ".py")).exists()
 
@@ -86,9 +77,7 @@ def results(tmp_path_factory):
 
 
 @pytest.mark.parametrize("case", sorted(cases(Path("/tmp"))))
-def test_bad_flag_gives_one_line_and_status_2(results, case, request):
-    if case in KNOWN_BROKEN:
-        request.applymarker(pytest.mark.xfail(strict=True, reason="the tool does not check its output folder"))
+def test_bad_flag_gives_one_line_and_status_2(results, case):
     if results[case] is None:
         pytest.skip(f"{case.split()[0]} does not exist yet")
     code, stdout, stderr = results[case]
