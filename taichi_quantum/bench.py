@@ -35,6 +35,7 @@ import numpy as np
 import taichi as ti
 
 import taichi_quantum as tq
+from taichi_quantum.cli import check_output_file
 from taichi_quantum.reference import Reference
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -825,6 +826,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     args.integrators = tuple(dict.fromkeys(args.integrator or BENCH_INTEGRATORS))
     args.profile = args.profile or full
     args.output = None if args.no_write else (args.output or (str(DOC) if full else None))
+    if args.output:
+        check_output_file(p, args.output)
     return args
 
 
