@@ -108,39 +108,37 @@ def state_error(world, x, v) -> float:
 
 # -- the bandwidth bound ---------------------------------------------------------------------------
 def bench_triad(timer: Timer, n: int) -> Result:
-    """STREAM triad in f32: 12 bytes per element (two reads, one write; write-allocate not counted,
-    as in STREAM)."""
-    fb = ti.FieldsBuilder()
-    a, b, c = ti.field(ti.f32), ti.field(ti.f32), ti.field(ti.f32)
-    fb.dense(ti.i, n).place(a)
-    fb.dense(ti.i, n).place(b)
-    fb.dense(ti.i, n).place(c)
-    tree = fb.finalize()
+    """STREAM triad ``a = b + s c`` in f32 as a Taichi kernel on ndarrays (they ran faster here than
+    fields, so they give the stricter bound): 12 bytes per element in STREAM's count (two reads, one
+    write); ``gbs_moved`` adds the write-allocate read of ``a``."""
+    a, b, c = (ti.ndarray(ti.f32, n) for _ in range(3))
 
     @ti.kernel
-    def fill():
-        for i in range(n):
+    def fill(a: ti.types.ndarray(), b: ti.types.ndarray(), c: ti.types.ndarray()):
+        for i in range(a.shape[0]):
+            a[i] = 0.0
             b[i] = 1.0
             c[i] = 2.0
 
     @ti.kernel
-    def triad(s: ti.f32):
-        for i in range(n):
+    def triad(a: ti.types.ndarray(), b: ti.types.ndarray(), c: ti.types.ndarray(), s: ti.f32):
+        for i in range(a.shape[0]):
             a[i] = b[i] + s * c[i]
 
-    try:
-        fill()
-        start = time.perf_counter()
-        triad(3.0)
-        ti.sync()
-        compile_s = time.perf_counter() - start
-        times = timer(lambda: [triad(3.0) for _ in range(5)]) / 5
-        assert float(a[n - 1]) == 7.0
-    finally:
-        tree.destroy()
+    fill(a, b, c)
+    start = time.perf_counter()
+    triad(a, b, c, 3.0)
+    ti.sync()
+    compile_s = time.perf_counter() - start
+    times = timer(lambda: [triad(a, b, c, 3.0) for _ in range(5)]) / 5
+    assert float(a[n - 1]) == 7.0
     gbs = [12.0 * n / t / 1e9 for t in times]
-    return Result("triad", "triad", "-", f"{n:,} f32", "GB/s", float(np.median(gbs)), min(gbs), max(gbs),
-                  timer.repeats, compile_s)
+    res = Result("triad", "triad", "-", f"{n:,} f32", "GB/s", float(np.median(gbs)), min(gbs), max(gbs),
+                 timer.repeats, compile_s)
+    # The write of `a` first reads its cache line (write-allocate): 16 B really move per element.
+    # The ticks update x, v in place (no extra read), so the bound uses this traffic figure.
+    res.extra["gbs_moved"] = res.value * 16 / 12
+    return res
 
 
 # -- NumPy versions of the physics ----------------------------------------------------------------
@@ -568,11 +566,13 @@ def targets(results) -> list:
     fe = find(results, "fountain", integrator="semi_implicit_euler")
     fr = find(results, "fountain", integrator="rk4")
     if fe and triad:
-        bound = FOUNTAIN_BYTES / triad.value  # ns (bytes / GB/s)
+        moved = triad.extra["gbs_moved"]
+        bound = FOUNTAIN_BYTES / moved  # ns (bytes / GB/s)
         ratio = fe.value / bound
         rows.append(("fountain, semi-implicit Euler: <= 1.3x the bandwidth bound",
-                     f"{fe.value:.2f} ns vs bound {bound:.2f} ns ({FOUNTAIN_BYTES} B / {triad.value:.1f} GB/s): "
-                     f"{ratio:.2f}x", ratio <= 1.3))
+                     f"{fe.value:.2f} ns vs bound {bound:.2f} ns ({FOUNTAIN_BYTES} B / {moved:.2f} GB/s, the triad's "
+                     f"bytes moved incl. write-allocate; STREAM's 12 B count: {triad.value:.2f} GB/s, bound "
+                     f"{FOUNTAIN_BYTES / triad.value:.2f} ns): {ratio:.2f}x", ratio <= 1.3))
     if fe:
         rows.append(("fountain, semi-implicit Euler: >= 4x faster than NumPy",
                      f"{fe.extra['vs_numpy']:.1f}x", fe.extra["vs_numpy"] >= 4))
@@ -644,6 +644,8 @@ def markdown(results) -> str:
             notes.append(f"grid {r.extra['grid']}")
         if "process_s" in r.extra:
             notes.append(f"whole process {r.extra['process_s']:.2f} s, renderer {r.extra['renderer']}")
+        if "gbs_moved" in r.extra:
+            notes.append(f"STREAM count (12 B/element); {r.extra['gbs_moved']:.2f} GB/s moved incl. write-allocate")
         if "note" in r.extra:
             notes.append(r.extra["note"])
         comp = "" if r.compile_s is None else f"{r.compile_s:.2f}"
@@ -725,33 +727,42 @@ def limits(results, rows, stats: dict) -> str:
             "particle is a chain of four dependent square roots plus ~60 flops. Taichi's CPU backend "
             "compiles the loop body per particle without vectorising across particles (the optimised LLVM "
             "IR of the loop has only `<2 x float>` operations, the (x, y) pair); interleaving 4 or 8 "
-            "particles per iteration by hand gave no gain. Euler is bound by memory, RK4 by the core, so "
-            "their ratio is the ratio of compute to bandwidth on this CPU, not a memory effect.\n")
+            "particles per iteration by hand, or a branch-free acceleration, gave no gain (measured with a "
+            "stand-alone copy of the loop). Euler is bound by memory, RK4 by the core, so their ratio is "
+            "the ratio of compute to bandwidth on this CPU, not a memory effect; this VM's low bandwidth "
+            "(see the triad) makes the ratio larger than on a machine with more bandwidth per core.\n")
     if any(t.startswith("fountain, semi-implicit Euler: <=") for t in failed) and fe:
         out.append(f"- **fountain, Euler vs the bandwidth bound.** {share('fountain, semi_implicit_euler')}; "
                    "the tick is one loop that reads and writes each particle once.\n")
     se, sr = find(results, "springs", integrator="semi_implicit_euler"), find(results, "springs", integrator="rk4")
     if any(t.startswith("springs") for t in failed) and se:
         out.append(
-            f"- **springs ({se.value:.1f} ns per particle-step with Euler).** The force is gathered per "
+            f"- **springs ({se.value:.1f} ns per particle-step with Euler, {se.extra['vs_numpy']:.1f}x the "
+            "grid-slice NumPy).** The force is gathered per "
             "particle through the CSR adjacency (offsets, the other end, the spring's stiffness and rest "
             "length: three dependent loads, then a `sqrt` and a divide per spring, about four springs per "
             "particle), and a coupled tick needs two loops (forces of all particles, then the update) "
             f"because no particle may move before every force is known; {share('springs, semi_implicit_euler')}. "
             "The NumPy form it is compared with is not the general one: it uses the grid's structure "
             "(array slices, no index arrays), the fastest NumPy can do; the general pair-list NumPy "
-            "(`numpy-pairs`) is in the table too. RK4 runs four such gathers plus the writes of the stage rows "
-            f"({share('springs, rk4')}).\n")
+            "(`numpy-pairs`) is in the table too, and the engine is several times faster than that one. "
+            "A per-entry copy of the spring law (no `spring_of` indirection) was tried and measured no "
+            "faster (one thread, CPU time: 29-35 against 28-29 ns per particle-step), so it was dropped. "
+            f"RK4 runs four such gathers plus the writes of the stage rows ({share('springs, rk4')}).\n")
     for integrator in BENCH_INTEGRATORS:
         c = find(results, "charges", integrator=integrator)
         if c and any(t.startswith(f"charges, {integrator}") for t in failed):
             out.append(
-                f"- **charges, {integrator} ({c.value:.3f} ns per pair).** The all-pairs loop is vectorised "
-                "8-wide (optimised LLVM IR: `<8 x float>` `sqrt` and `fdiv`), one square root and one "
-                "division per pair, unit-stride loads of the positions and charges; this CPU (AMD EPYC, Zen 1) "
-                "runs 256-bit square roots and divides as two 128-bit halves, which is what bounds the loop "
-                f"({share('charges, ' + integrator)}). Halving the work with Newton's third law would need a "
-                "scatter of the reaction forces (float atomics, not reproducible) or a tiled reduction.\n")
+                f"- **charges, {integrator} ({c.value:.3f} ns per pair).** The tick is all kernel time "
+                f"({share('charges, ' + integrator)}), in the all-pairs loop. That loop is vectorised 8-wide "
+                "(a stand-alone copy's optimised LLVM IR has `<8 x float>` `sqrt` and `fdiv`): one square root "
+                "and one division per pair, unit-stride loads of positions and charges (this CPU, AMD EPYC "
+                "Zen 1, runs 256-bit square roots and divides as two 128-bit halves). Positions are stored "
+                "as (x, y) pairs, so the vector loop also deinterleaves them; a stand-alone kernel of the "
+                "same form ran no faster than the engine, so the gap to the issue's 0.43 ns is not in the "
+                "engine's structure, and what exactly the hand-written kernel did differently is not known "
+                "here. Halving the work with Newton's third law would need a scatter of the reaction "
+                "forces (float atomics, not reproducible) or a tiled reduction; neither is done.\n")
     sm = find(results, "small")
     if sm and any(t.startswith("small") for t in failed):
         out.append(
