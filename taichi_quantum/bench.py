@@ -688,7 +688,8 @@ def write_doc(path: Path, results, rows, profile: str, stats: dict, command: str
             "the median of the repeats, with their min-max. NumPy runs the same physics in float32 (small: the "
             "float64 `taichi_quantum.reference`), from the same start state, and its state after "
             f"{CHECK_TICKS} ticks is compared with the engine's in the same run (notes column).\n\n"
-            f"## Results\n\n{markdown(results)}\n## Targets\n\n{targets_markdown(rows)}\n{notes}")
+            f"## Results\n\n{markdown(results)}\n## Targets\n\n{targets_markdown(rows)}\n{notes}\n"
+            f"{OPTIMISATIONS}")
     scene_profiles = [r for r in results if "profile" in r.extra]
     if scene_profiles:
         text += ("\n## Scene profiles (same command, cProfile over "
@@ -703,6 +704,30 @@ def write_doc(path: Path, results, rows, profile: str, stats: dict, command: str
                  f"is launch and Python overhead.\n{profile}")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
+
+
+#: Before/after of each engine optimisation, recorded once (not re-measured by this command): the
+#: same bench command run on the engine of each commit, in one session, 2026-12-13 20:53 UTC, load
+#: average about 2 (a test suite of another session held one core throughout).
+OPTIMISATIONS = """## Optimisations (before/after, recorded once)
+
+Command, run on the engine of each commit in turn (this `bench.py`):
+`python -m taichi_quantum.bench --no-write --workload fountain --workload charges --workload small
+--integrator semi_implicit_euler --repeats 5`, 2026-12-13 20:53 UTC, load average about 2 (another
+session's test suite held one core the whole time, so all four rows saw the same conditions).
+
+| commit | change | fountain Euler (ns/particle-step) | charges Euler (ns/pair) | small RK4 (µs/tick) |
+|---|---|---:|---:|---:|
+| 3d6a51b | before (engine as found) | 7.11 | 3.39 | 121 |
+| 91ce289 | Magnetism: unit-stride gather for contiguous ids, branch-free Coulomb law (the all-pairs loop vectorises) | 6.94 | 1.71 | 147 |
+| 291d6ed | ParticleState: inv_mass and charge in arrays of their own (no 16-byte struct per particle) | 6.96 | 1.30 | 150 |
+| 4411ead | StageKernels: worlds of at most 128 particles run their tick loops serially (no thread-pool wake-up per loop) | 7.12 | 1.27 | 98.0 |
+
+Kept: all four. The layout change did not move the fountain measurably (its tick is within the
+bandwidth bound either way) but cut the charges' pair loop by a quarter. Tried and dropped (no gain
+measured): a per-entry copy of the spring law in CSR order, and 4- or 8-particle blocking or a
+branch-free acceleration in the fused RK4 loop.
+"""
 
 
 def limits(results, rows, stats: dict) -> str:
