@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 import taichi as ti  # noqa: E402
 
 import taichi_quantum as tq  # noqa: E402
-from taichi_quantum.cli import check_output_folder  # noqa: E402
+from taichi_quantum.cli import OneLineParser, check_output_folder, non_negative_int, positive_int  # noqa: E402,F401
 from taichi_quantum.runtime import ARCHS, PRECISIONS  # noqa: E402
 
 #: Environment variable that picks the renderer like ``--renderer`` (the flag wins).
@@ -754,33 +754,6 @@ class App:
 
 
 # -- command line ----------------------------------------------------------------------------------
-class OneLineParser(argparse.ArgumentParser):
-    """argparse with a one-line error message (and exit status 2) instead of usage + message."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
 def _delta(text: str) -> float:
     try:
         value = float(text)
@@ -824,24 +797,24 @@ def build_parser(scene_cls) -> argparse.ArgumentParser:
     p.add_argument("--arch", choices=[a for a in ARCHS], default="cpu", help="Taichi backend (default cpu)")
     p.add_argument("--integrator", choices=list(tq.INTEGRATORS), default=scene_cls.default_integrator,
                    help=f"integrator (default {scene_cls.default_integrator})")
-    p.add_argument("--particles", type=_positive_int, metavar="N", default=scene_cls.default_particles,
+    p.add_argument("--particles", type=positive_int, metavar="N", default=scene_cls.default_particles,
                    help=f"{scene_cls.particles_help} (default {scene_cls.default_particles})")
     p.add_argument("--precision", choices=list(PRECISIONS), default="f32", help="real type (default f32)")
     p.add_argument("--delta", type=_delta, metavar="SECONDS", default=scene_cls.default_delta,
                    help=f"fixed tick length in s (default {scene_cls.default_delta:.6g}); key i toggles all-frame mode")
     p.add_argument("--offscreen", action="store_true", help="render without a window and write PNG frames to --out")
-    p.add_argument("--frames", type=_non_negative_int, metavar="N", default=None,
+    p.add_argument("--frames", type=non_negative_int, metavar="N", default=None,
                    help="frames to run (default: 120 off screen, unlimited in a window; 0 = unlimited in a window)")
     p.add_argument("--out", default="out", metavar="DIR", help="folder for frames, stats and screenshots (default out)")
-    p.add_argument("--every", type=_positive_int, metavar="K", default=1, help="off screen, write every K-th frame (default 1)")
+    p.add_argument("--every", type=positive_int, metavar="K", default=1, help="off screen, write every K-th frame (default 1)")
     p.add_argument("--size", type=_size, metavar="WxH", default=(w, h), help=f"window / image size WxH (default {w}x{h})")
-    p.add_argument("--seed", type=_non_negative_int, metavar="S", default=0, help="random seed of the initial state (default 0)")
+    p.add_argument("--seed", type=non_negative_int, metavar="S", default=0, help="random seed of the initial state (default 0)")
     p.add_argument("--script", default=None, metavar="FILE", help="JSON input script (see below); default: the scene's own off screen")
     p.add_argument("--renderer", choices=list(RENDERERS), default=None,
                    help=f"auto (GGUI, else fallback), ggui or fallback (default: ${RENDERER_ENV} or auto)")
     p.add_argument("--no-hud", action="store_true", help="start with the HUD hidden (key h)")
     p.add_argument("--log", default=None, metavar="FILE", help="also write the per-frame stats CSV to this file (window too)")
-    p.add_argument("--threads", type=_positive_int, metavar="N", default=None, help="CPU threads for Taichi (default: all)")
+    p.add_argument("--threads", type=positive_int, metavar="N", default=None, help="CPU threads for Taichi (default: all)")
     return p
 
 

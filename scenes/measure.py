@@ -16,9 +16,7 @@ import sys
 import tempfile
 import time
 
-from taichi_quantum.cli import check_output_folder
-
-from .app import OneLineParser
+from taichi_quantum.cli import OneLineParser, check_output_folder
 
 SCENES = ("fountain", "charges", "springs")
 

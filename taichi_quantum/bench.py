@@ -35,7 +35,7 @@ import numpy as np
 import taichi as ti
 
 import taichi_quantum as tq
-from taichi_quantum.cli import check_output_file
+from taichi_quantum.cli import OneLineParser, check_output_file, positive_int
 from taichi_quantum.reference import Reference
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -759,7 +759,7 @@ def limits(results, rows, stats: dict) -> str:
     if any(t.startswith("fountain, semi-implicit Euler: <=") for t in failed) and fe:
         out.append(f"- **fountain, Euler vs the bandwidth bound.** {share('fountain, semi_implicit_euler')}; "
                    "the tick is one loop that reads and writes each particle once.\n")
-    se, sr = find(results, "springs", integrator="semi_implicit_euler"), find(results, "springs", integrator="rk4")
+    se = find(results, "springs", integrator="semi_implicit_euler")
     if any(t.startswith("springs") for t in failed) and se:
         out.append(
             f"- **springs ({se.value:.1f} ns per particle-step with Euler, {se.extra['vs_numpy']:.1f}x the "
@@ -818,38 +818,23 @@ def limits(results, rows, stats: dict) -> str:
 
 
 # -- command line ----------------------------------------------------------------------------------
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
 def parse_args(argv=None) -> argparse.Namespace:
-    p = _Parser(prog="python -m taichi_quantum.bench",
+    p = OneLineParser(prog="python -m taichi_quantum.bench",
                 description="Benchmark the engine against NumPy and the memory-bandwidth bound.")
     p.add_argument("--workload", action="append", choices=WORKLOADS,
                    help="run only this workload (repeatable; default: all)")
     p.add_argument("--integrator", action="append", choices=BENCH_INTEGRATORS,
                    help="only this integrator for fountain/springs/charges (repeatable; default: both)")
     p.add_argument("--json", action="store_true", help="print one JSON object per result instead of the table")
-    p.add_argument("--repeats", type=_positive, default=7, help="timed repeats per measurement (default 7)")
-    p.add_argument("--threads", type=_positive, default=None, help="CPU threads for Taichi (default: all)")
+    p.add_argument("--repeats", type=positive_int, default=7, help="timed repeats per measurement (default 7)")
+    p.add_argument("--threads", type=positive_int, default=None, help="CPU threads for Taichi (default: all)")
     p.add_argument("--arch", choices=("cpu", "cuda", "vulkan", "metal", "opengl"), default="cpu",
                    help="Taichi backend (default cpu)")
-    p.add_argument("--fountain", type=_positive, default=1_000_000, help="fountain particles (default 1,000,000)")
-    p.add_argument("--springs", type=_positive, default=256, help="springs grid side (default 256)")
-    p.add_argument("--charges", type=_positive, default=4096, help="charged particles (default 4096)")
-    p.add_argument("--triad", type=_positive, default=1 << 24, help="triad array length (default 2^24)")
-    p.add_argument("--frames", type=_positive, default=60, help="timed frames per scene (default 60)")
+    p.add_argument("--fountain", type=positive_int, default=1_000_000, help="fountain particles (default 1,000,000)")
+    p.add_argument("--springs", type=positive_int, default=256, help="springs grid side (default 256)")
+    p.add_argument("--charges", type=positive_int, default=4096, help="charged particles (default 4096)")
+    p.add_argument("--triad", type=positive_int, default=1 << 24, help="triad array length (default 2^24)")
+    p.add_argument("--frames", type=positive_int, default=60, help="timed frames per scene (default 60)")
     p.add_argument("--profile", action="store_true", help="also run Taichi's kernel profiler (on for a full run)")
     p.add_argument("--output", default=None,
                    help="write the Markdown report here (default: docs/benchmarks.md for a full run, none otherwise)")

@@ -3,6 +3,33 @@ import argparse
 import os
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with a one-line error message and exit status 2 (instead of usage + message)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _whole_number(text: str, low: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: a whole number >= 1."""
+    return _whole_number(text, 1)
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: a whole number >= 0."""
+    return _whole_number(text, 0)
+
+
 def check_output_folder(parser: argparse.ArgumentParser, path, flag: str = "--out") -> None:
     """Create the folder ``path`` if needed and make sure it is writable, or exit through
     ``parser.error`` (one line, status 2) before any work is done."""

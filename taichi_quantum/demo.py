@@ -37,7 +37,7 @@ def render_all(out: str, frames: int) -> int:
 
 
 def main(argv=None) -> int:
-    from scenes.app import OneLineParser  # bad flags: one line and exit status 2
+    from taichi_quantum.cli import OneLineParser  # bad flags: one line and exit status 2
 
     parser = OneLineParser(prog="python -m taichi_quantum.demo", description=__doc__.split("\n\n")[0])
     parser.add_argument("--offscreen", action="store_true", help="render the three scenes to PNG even with a display")

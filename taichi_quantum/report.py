@@ -18,11 +18,11 @@ from pathlib import Path
 import numpy as np
 
 import taichi_quantum as tq
-from taichi_quantum.cli import check_output_folder
+from taichi_quantum.cli import OneLineParser, check_output_folder, positive_int
 from taichi_quantum.integrators import REGISTRY
 from taichi_quantum.studies import FULL, QUICK, plots
 from taichi_quantum.studies.accuracy import FIT_POINTS, FIT_WINDOW, fastest, fit_orders, run_problem
-from taichi_quantum.studies.extreme import CASES, LONG_Z, extreme_study, long_run_study
+from taichi_quantum.studies.extreme import CASES, extreme_study, long_run_study
 from taichi_quantum.studies.problems import all_problems
 from taichi_quantum.studies.progress import Progress
 from taichi_quantum.studies.stability import amplification_study, stiffness_study
@@ -30,28 +30,12 @@ from taichi_quantum.studies.stability import amplification_study, stiffness_stud
 DEFAULT_OUT = Path("docs/report")
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line and exit code 2, not the usage block
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        sys.exit(2)
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = _Parser(prog="python -m taichi_quantum.report",
+    parser = OneLineParser(prog="python -m taichi_quantum.report",
                      description="Error against run time and stability studies of every integrator.")
     parser.add_argument("--quick", action="store_true", help="the small CI variant (well under a minute)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
-    parser.add_argument("--long-ticks", type=_positive_int, default=None,
+    parser.add_argument("--long-ticks", type=positive_int, default=None,
                         help=f"ticks of the long energy-drift run, with no time cap (default: {QUICK.long_ticks} "
                              f"quick, {FULL.long_ticks} full, each cut short after {FULL.long_seconds:g} s)")
     args = parser.parse_args(argv)

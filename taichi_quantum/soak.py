@@ -20,18 +20,12 @@ import time
 import numpy as np
 
 import taichi_quantum as tq
+from taichi_quantum.cli import OneLineParser
 from taichi_quantum.runtime import ARCHS, PRECISIONS
 
 SCENES = ("fountain", "charges", "springs")
 FRAME_DT = 1 / 60  # s, the scenes' frame time
 WARMUP_FRAMES = 30  # compiles every kernel before the clock and the memory baseline start
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """Bad flags: one line on stderr and exit status 2 (argparse prints the usage as well)."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 def _count(low: int):
