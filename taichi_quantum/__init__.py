@@ -7,10 +7,12 @@
 Importing this package never initialises Taichi; call :func:`init` first.
 """
 from .forces import Drag, FixedMagnetism, FixedSpring, ForceGenerator, Magnetism, Spring
+from .implicit import ConvergenceWarning, ImplicitSolver, SolverNotConverged
 from .integrators import INTEGRATORS
 from .runtime import init
 from .stability import STABILITY_LIMIT, amplification
 from .world import SimulationDiverged, World
 
 __all__ = ["init", "World", "INTEGRATORS", "Drag", "Spring", "FixedSpring", "Magnetism", "FixedMagnetism",
-           "ForceGenerator", "SimulationDiverged", "amplification", "STABILITY_LIMIT"]
+           "ForceGenerator", "SimulationDiverged", "ImplicitSolver", "SolverNotConverged", "ConvergenceWarning",
+           "amplification", "STABILITY_LIMIT"]
