@@ -7,8 +7,8 @@
 Importing this package never initialises Taichi; call :func:`init` first.
 """
 from .forces import Drag, FixedMagnetism, FixedSpring, ForceGenerator, Magnetism, Spring
+from .integrators import INTEGRATORS  # before .implicit: integrators imports it at its end
 from .implicit import ConvergenceWarning, ImplicitSolver, SolverNotConverged
-from .integrators import INTEGRATORS
 from .runtime import init
 from .stability import STABILITY_LIMIT, amplification
 from .world import SimulationDiverged, World
