@@ -20,24 +20,12 @@ import time
 import numpy as np
 
 import taichi_quantum as tq
-from taichi_quantum.cli import OneLineParser
+from taichi_quantum.cli import OneLineParser, positive_int
 from taichi_quantum.runtime import ARCHS, PRECISIONS
 
 SCENES = ("fountain", "charges", "springs")
 FRAME_DT = 1 / 60  # s, the scenes' frame time
 WARMUP_FRAMES = 30  # compiles every kernel before the clock and the memory baseline start
-
-
-def _count(low: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
-        return value
-    return parse
 
 
 def rss_mib() -> float:
@@ -135,15 +123,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(prog="python -m taichi_quantum.soak", description=__doc__.split("\n\n")[0],
                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scene", choices=SCENES + ("all",), default="all", help="which scene to soak (default all)")
-    p.add_argument("--ticks", type=_count(1), default=1_000_000, metavar="N",
+    p.add_argument("--ticks", type=positive_int, default=1_000_000, metavar="N",
                    help="ticks per scene after warm-up (default 1,000,000)")
-    p.add_argument("--particles", type=_count(1), default=None, metavar="N",
+    p.add_argument("--particles", type=positive_int, default=None, metavar="N",
                    help="override the scenes' default particle counts")
     p.add_argument("--integrator", choices=list(tq.INTEGRATORS), default=None,
                    help="override the scenes' default integrators")
     p.add_argument("--arch", choices=list(ARCHS), default="cpu", help="Taichi backend (default cpu)")
     p.add_argument("--precision", choices=list(PRECISIONS), default="f32", help="real type (default f32, as the scenes)")
-    p.add_argument("--threads", type=_count(1), default=None, metavar="N", help="CPU threads (default: all)")
+    p.add_argument("--threads", type=positive_int, default=None, metavar="N", help="CPU threads (default: all)")
     p.add_argument("--report-every", type=float, default=30.0, metavar="S", help="progress line every S seconds")
     p.add_argument("--json", action="store_true", help="also print one JSON line per scene")
     return p

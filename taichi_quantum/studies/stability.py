@@ -10,6 +10,8 @@ import numpy as np
 
 import taichi_quantum as tq
 
+from .problems import sheet_springs
+
 #: z = w h of the amplification study (one oscillator per z, all in one world).
 Z_VALUES = tuple(round(0.1 * i, 10) for i in range(1, 31))
 STEP = 0.01  # s; the stiffness of oscillator i is (z_i / STEP)^2 with unit mass
@@ -73,12 +75,7 @@ def _grid(side: int, rng: np.random.Generator):
     """A side x side grid with structural and shear springs, its left column fixed."""
     gx, gy = np.meshgrid(np.arange(side, dtype=float), np.arange(side, dtype=float))
     rest_pos = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    index = np.arange(side * side).reshape(side, side)
-    pairs = [(index[i, j], index[i, j + 1]) for i in range(side) for j in range(side - 1)]
-    pairs += [(index[i, j], index[i + 1, j]) for i in range(side - 1) for j in range(side)]
-    pairs += [(index[i, j], index[i + 1, j + 1]) for i in range(side - 1) for j in range(side - 1)]
-    pairs += [(index[i, j + 1], index[i + 1, j]) for i in range(side - 1) for j in range(side - 1)]
-    pairs = np.array(pairs)
+    index, pairs = sheet_springs(side)
     fixed = index[:, 0]
     masses = np.ones(side * side)
     masses[fixed] = math.inf
