@@ -1,0 +1,139 @@
+"""Benchmarks: ``python -m taichi_quantum.bench [--workload NAME] [--integrator NAME] [--json]``.
+
+In one run it measures, side by side on the same machine:
+
+* the memory-bandwidth bound (a STREAM-like triad ``a = b + s c`` as a Taichi kernel),
+* the engine through its public API (``tq.World``, ``tick``/``simulate``), f32, dt = 1e-3,
+* a plain vectorised NumPy implementation of the same physics (float32), checked against the
+  engine's state after a few ticks from the same start (so the speed-up compares equal work),
+* the scenes (``scenes/``) simulating off screen without drawing, and their start-up time: run as
+  ``python -m scenes.bench --json`` in a subprocess (the engine never imports ``scenes``), whose
+  rows are merged into this run's.
+
+Kernels are compiled (a warm-up tick and the divergence check, see ``harness.compile_world``) before
+timing; every timing is the median of repeats with the min-max range, and compile/start-up time is
+reported separately. The Markdown table goes to stdout (``--json``: one JSON object per line
+instead) and, for a full run, into ``docs/benchmarks.md`` together with the targets of issue 6 and
+whether this run met them.
+"""
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import taichi_quantum as tq
+from taichi_quantum.cli import OneLineParser, check_output_file, positive_int
+
+from .doc import markdown, targets, targets_markdown, write_doc
+from .harness import BENCH_INTEGRATORS, Result, Timer, add_run_flags, bench_triad, load_average
+from .workloads import PAIR_WORKLOADS, bench_pair, bench_small, kernel_profile
+
+ROOT = Path(__file__).resolve().parents[2]
+DOC = ROOT / "docs" / "benchmarks.md"
+SCENE_WORKLOADS = ("scenes", "startup")  # rows measured by python -m scenes.bench
+WORKLOADS = ("triad", "fountain", "springs", "charges", "small") + SCENE_WORKLOADS
+
+
+def scene_rows(args, emit) -> None:
+    """Run ``python -m scenes.bench --json`` for the scene workloads asked for and ``emit`` its rows
+    as they come; one line and no rows where the scenes cannot be run (the engine installed alone)."""
+    cmd = [sys.executable, "-m", "scenes.bench", "--json", "--frames", str(args.frames), "--arch", args.arch]
+    cmd += [flag for w in args.workloads if w in SCENE_WORKLOADS for flag in ("--workload", w)]
+    cmd += ["--threads", str(args.threads)] if args.threads else []
+    count = 0
+    with tempfile.TemporaryFile("w+") as err:
+        with subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True) as proc:
+            for line in proc.stdout:
+                if line.startswith("{"):
+                    emit([Result(**json.loads(line))])
+                    count += 1
+        err.seek(0)
+        stderr = err.read()
+    if proc.returncode != 0 and count == 0 and "No module named" in stderr:
+        print(f"bench: scenes cannot be run ({stderr.strip().splitlines()[-1]}), scene rows skipped", file=sys.stderr)
+        return
+    sys.stderr.write(stderr)
+    if proc.returncode != 0:
+        print(f"bench: python -m scenes.bench exited with status {proc.returncode} after {count} rows",
+              file=sys.stderr)
+
+
+# -- command line ----------------------------------------------------------------------------------
+def parse_args(argv=None):
+    p = OneLineParser(prog="python -m taichi_quantum.bench",
+                      description="Benchmark the engine against NumPy and the memory-bandwidth bound.")
+    p.add_argument("--workload", action="append", choices=WORKLOADS,
+                   help="run only this workload (repeatable; default: all)")
+    p.add_argument("--integrator", action="append", choices=BENCH_INTEGRATORS,
+                   help="only this integrator for fountain/springs/charges (repeatable; default: both)")
+    add_run_flags(p)
+    p.add_argument("--repeats", type=positive_int, default=7, help="timed repeats per measurement (default 7)")
+    p.add_argument("--fountain", type=positive_int, default=1_000_000, help="fountain particles (default 1,000,000)")
+    p.add_argument("--springs", type=positive_int, default=256, help="springs grid side (default 256)")
+    p.add_argument("--charges", type=positive_int, default=4096, help="charged particles (default 4096)")
+    p.add_argument("--triad", type=positive_int, default=1 << 24, help="triad array length (default 2^24)")
+    p.add_argument("--frames", type=positive_int, default=60, help="timed frames per scene (default 60)")
+    p.add_argument("--profile", action="store_true", help="also run Taichi's kernel profiler (on for a full run)")
+    p.add_argument("--output", default=None,
+                   help="write the Markdown report here (default: docs/benchmarks.md for a full run, none otherwise)")
+    p.add_argument("--no-write", action="store_true", help="do not write docs/benchmarks.md")
+    args = p.parse_args(argv)
+    if args.charges < 2 or args.springs < 2:
+        p.error("--charges and --springs must be >= 2")
+    full = args.workload is None and args.integrator is None
+    args.workloads = tuple(args.workload or WORKLOADS)
+    args.integrators = tuple(dict.fromkeys(args.integrator or BENCH_INTEGRATORS))
+    args.profile = args.profile or full
+    args.output = None if args.no_write else (args.output or (str(DOC) if full else None))
+    if args.output:
+        check_output_file(p, args.output)
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    started, load_start = time.time(), load_average()
+    command = "python -m taichi_quantum.bench" + ("" if argv is None and len(sys.argv) == 1 else
+                                                  " " + " ".join(sys.argv[1:] if argv is None else argv))
+    tq.init(arch=args.arch, precision="f32", threads=args.threads)
+    timer, np_timer = Timer(args.repeats), Timer(max(3, args.repeats // 2))
+    sizes = {"fountain": args.fountain, "springs": args.springs, "charges": args.charges}
+    results: list[Result] = []
+
+    def emit(new):
+        for r in new:
+            results.append(r)
+            if args.json:
+                print(json.dumps(asdict(r)), flush=True)
+
+    if "triad" in args.workloads:
+        emit([bench_triad(timer, args.triad)])
+    for name, work in PAIR_WORKLOADS.items():
+        if name in args.workloads:  # the all-pairs charges take fewer repeats
+            timers = (Timer(max(3, args.repeats // 2)), Timer(3)) if work.pairs else (timer, np_timer)
+            emit(bench_pair(work, sizes[name], args.integrators, *timers))
+    if "small" in args.workloads:
+        emit(bench_small(timer, np_timer))
+    if set(SCENE_WORKLOADS) & set(args.workloads):
+        scene_rows(args, emit)
+    rows = targets(results)
+    if not args.json:
+        print(markdown(results))
+        print(targets_markdown(rows))
+    profile, stats = (kernel_profile(args.workloads, sizes, args.integrators, args.arch, args.threads)
+                      if args.profile else ("", {}))
+    if args.profile and not args.json:
+        print(profile)
+    if args.output:
+        write_doc(Path(args.output), results, rows, profile, stats, command, started, load_start)
+        if not args.json:
+            print(f"wrote {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""The engine workloads: the worlds the benchmark builds (fountain, spring grid, charges, small),
+their NumPy forms, the runs that time them, and the kernel profile over a few ticks of each."""
+
+import contextlib
+import io
+import time
+
+import numpy as np
+import taichi as ti
+
+import taichi_quantum as tq
+from taichi_quantum.builders import every_generator_world, sheet_positions, sheet_springs
+from taichi_quantum.reference import Reference
+
+from .baselines import charges_accel, fountain_accel, pairs_accel, springs_accel
+from .harness import CHECK_TICKS, CHECK_TOL, DT, PairWorkload, Result, Timer, compile_world, run_pair, \
+    state_error, summary
+
+f32 = np.float32
+SMALL_PARTICLES = 10
+SMALL_TICKS = 200  # ticks per timed repeat (and under the kernel profiler)
+
+
+def setup_fountain(n: int, integrator: str):
+    """The fountain world and its NumPy form: gravity, per-particle drag and mass, damping 0.99."""
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0.0, 1.0, (n, 2))
+    v = np.stack([rng.uniform(-1.0, 1.0, n), rng.uniform(2.0, 8.0, n)], axis=1)
+    mass = rng.uniform(0.5, 1.5, n)
+    k1, k2 = rng.uniform(0.01, 0.05, n), rng.uniform(0.001, 0.01, n)
+    world = tq.World(capacity=n, dim=2, integrator=integrator, damping=FOUNTAIN.damping, delta=DT)
+    ids = world.add_particles(x, v, masses=mass)
+    world.add(tq.Drag(ids, k1=k1, k2=k2))
+    return world, [("numpy", fountain_accel(k1.astype(f32), k2.astype(f32), (1.0 / mass).astype(f32)))]
+
+
+def setup_springs(side: int, integrator: str):
+    """The side x side grid (right and down springs, rest = spacing), top row on fixed springs, sagged
+    for 20 ticks so that every spring is stretched; NumPy as grid slices and as a pair list."""
+    spacing, stiffness, mass = 0.01, 1000.0, 5e-3
+    x = sheet_positions(side, side, spacing)  # row 0 on top
+    pairs = sheet_springs(side, shear=False)
+    top = np.arange(side)
+    world = tq.World(capacity=side * side, dim=2, integrator=integrator, damping=SPRINGS.damping, delta=DT)
+    world.add_particles(x, masses=mass)
+    world.add(tq.Spring(pairs, stiffness=stiffness, rest_length=spacing))
+    world.add(tq.FixedSpring(top, anchors=x[top], stiffness=stiffness, rest_length=0.0))
+    for _ in range(20):
+        world.tick(DT)
+    anchors, inv_m = x[top].astype(f32), f32(1.0 / mass)
+    return world, [("numpy", springs_accel(side, f32(stiffness), f32(spacing), anchors, inv_m)),
+                   ("numpy-pairs", pairs_accel(pairs, side * side, f32(stiffness), f32(spacing), top, anchors,
+                                               inv_m))]
+
+
+def setup_charges(n: int, integrator: str):
+    """n unit masses uniform in the unit square, charges +1/-1 alternately, all-pairs magnetism."""
+    rng = np.random.default_rng(2)
+    x = rng.uniform(0.0, 1.0, (n, 2))
+    q = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+    k, eps = 1e-3, 1e-4
+    world = tq.World(capacity=n, dim=2, integrator=integrator, gravity_enabled=False, delta=DT)
+    ids = world.add_particles(x, masses=1.0, charges=q)
+    world.add(tq.Magnetism(ids, k=k, eps=eps))
+    return world, [("numpy", charges_accel(q.astype(f32), k, eps))]
+
+
+FOUNTAIN = PairWorkload("fountain", setup_fountain, "ns/particle-step", ticks=10, np_ticks=3, damping=0.99)
+SPRINGS = PairWorkload("springs", setup_springs, "ns/particle-step", ticks=10, np_ticks=3, damping=0.9, grid=True)
+CHARGES = PairWorkload("charges", setup_charges, "ns/pair", ticks=2, np_ticks=1, damping=1.0, check_ticks=2,
+                       profile_ticks=3, pairs=True)
+#: The engine-vs-NumPy workloads by name, in the order they run.
+PAIR_WORKLOADS = {w.name: w for w in (FOUNTAIN, SPRINGS, CHARGES)}
+
+
+def bench_pair(work: PairWorkload, n: int, integrators, timer: Timer, np_timer: Timer) -> list:
+    """One world of ``work`` (size ``n``), timed against NumPy with each integrator in turn."""
+    out = []
+    world, forms = work.setup(n, integrators[0])
+    with world:
+        for integrator in integrators:
+            out += run_pair(work, n, world, integrator, forms, timer, np_timer)
+    return out
+
+
+def bench_small(timer: Timer, np_timer: Timer) -> list:
+    """10 particles with every generator, RK4: the per-tick cost of Python and the kernel launch;
+    NumPy is the project's float64 reference, which handles every generator."""
+    size = f"{SMALL_PARTICLES}, all generators"
+    with every_generator_world(SMALL_PARTICLES, "rk4", delta=DT) as world:
+        compile_s = compile_world(world)
+        ref = Reference.from_world(world)
+        for _ in range(CHECK_TICKS):
+            world.tick(DT)
+            ref.tick(DT)
+        err = state_error(world, ref.x, ref.velocities())
+        times = timer(lambda: [world.tick(DT) for _ in range(SMALL_TICKS)]) / SMALL_TICKS
+        engine = Result("small", "engine", "rk4", size, "µs/tick", *summary(times, 1e6), timer.repeats, compile_s)
+        np_times = np_timer(lambda: [ref.tick(DT) for _ in range(SMALL_TICKS)], warmup=0) / SMALL_TICKS
+    numpy = Result("small", "numpy", "rk4", size, "µs/tick", *summary(np_times, 1e6),
+                   np_timer.repeats, extra={"max_rel_diff": err, "agrees": bool(err <= CHECK_TOL),
+                                            "note": "taichi_quantum.reference (float64)"})
+    engine.extra.update(vs_numpy=numpy.value / engine.value, max_rel_diff=err)
+    return [engine, numpy]
+
+
+# -- kernel profile ----------------------------------------------------------------------------------
+def profile_worlds(workloads, sizes: dict, integrators):
+    """(label, size, build, ticks) for the kernel profile: the table's engine workloads, rebuilt;
+    ``sizes``: workload name -> n."""
+    for work in PAIR_WORKLOADS.values():
+        if work.name in workloads:
+            for integrator in integrators:
+                yield (f"{work.name}, {integrator}", work.size(sizes[work.name]),
+                       lambda w=work, i=integrator: w.setup(sizes[w.name], i)[0], work.profile_ticks)
+    if "small" in workloads:
+        yield ("small, rk4", f"{SMALL_PARTICLES}", lambda: every_generator_world(SMALL_PARTICLES, "rk4", delta=DT),
+               SMALL_TICKS)
+
+
+def kernel_profile(workloads, sizes: dict, integrators, arch: str, threads) -> tuple:
+    """Taichi's kernel profiler (``ti.init(kernel_profiler=True)``) over a few ticks of each engine
+    workload, in a re-initialised runtime (the profiler synchronises every launch, so its timings
+    are not the table's): device time per tick next to the wall time per tick, and the per-kernel
+    table that ``ti.profiler.print_kernel_profiler_info`` prints. Returns (Markdown, {label: (wall s,
+    kernel s) per tick})."""
+    tq.init(arch=arch, precision="f32", threads=threads, kernel_profiler=True)
+    text, stats = io.StringIO(), {}
+    for label, size, build, ticks in profile_worlds(workloads, sizes, integrators):
+        with build() as world:
+            compile_world(world)
+            ti.profiler.clear_kernel_profiler_info()
+            start = time.perf_counter()
+            for _ in range(ticks):
+                world.tick(DT)
+            ti.sync()
+            wall = (time.perf_counter() - start) / ticks
+            device = ti.profiler.get_kernel_profiler_total_time() / ticks
+            stats[label] = (wall, device)
+            buf = io.StringIO()
+            with contextlib.redirect_stdout(buf):
+                ti.profiler.print_kernel_profiler_info("count")
+        text.write(f"\n#### {label} ({size}; {ticks} ticks)\n\n"
+                   f"wall {wall * 1e3:.3f} ms/tick, kernels {device * 1e3:.3f} ms/tick "
+                   f"({device / wall:.0%} of the tick is kernel time)\n\n```\n{buf.getvalue().strip()}\n```\n")
+    return text.getvalue(), stats
