@@ -21,7 +21,7 @@ test: $(STAMP)
 	$(PY) -m pytest -q; rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 1; fi; exit $$rc
 
 demo: $(STAMP)
-	$(PY) -m taichi_quantum.demo
+	$(PY) -m scenes.demo $(ARGS)
 
 run: $(STAMP)
 	$(PY) -m scenes.$(SCENE) $(ARGS)

@@ -4,6 +4,9 @@
 * ``python -m scenes.charges``: two kinds of opposite charges and the pointer as a fixed charge
 * ``python -m scenes.springs``: a spring network dragged with the mouse, integrators switched live
 
-Shared code (frame loop, HUD, input, off-screen export, fallback renderer, CLI) is in ``scenes.app``.
+Shared code, imports going one way: ``scenes.input`` (key names, live and scripted input) and
+``scenes.render`` (view, painter kernel, GGUI and ti.GUI renderers, HUD text) at the bottom, then
+``scenes.app`` (scene base, frame loop, stats), then ``scenes.cli`` (command line, ``run``); the scene
+modules use them, and ``scenes.catalog`` (the list of scenes) stands above the scenes for
+``scenes.demo``, ``scenes.soak`` and ``scenes.measure``.
 """
-SCENES = ("fountain", "charges", "springs")

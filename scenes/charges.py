@@ -7,10 +7,12 @@ import numpy as np
 
 import taichi_quantum as tq
 
-from . import app
+from .app import Scene
+from .cli import main
+from .render import Painter
 
 
-class Charges(app.Scene):
+class Charges(Scene):
     name = "charges"
     title = "Charges"
     summary = ("opposite charges (two colours) with pairwise magnetism, the mouse pointer as a fixed charge "
@@ -52,7 +54,7 @@ class Charges(app.Scene):
         self.pairs = self.world.add(tq.Magnetism(self.ids, k=self.k_pair, eps=self.eps_pair))
         self.pointer = self.world.add(tq.FixedMagnetism(self.ids, position=self.view_center, charge=0.0,
                                                         k=self.k_pointer, eps=self.eps_pointer))
-        self.painter = app.Painter(n, palette=[(1.0, 0.42, 0.25), (0.3, 0.7, 1.0)], kinds=np.where(self.q > 0, 0, 1))
+        self.painter = Painter(n, palette=[(1.0, 0.42, 0.25), (0.3, 0.7, 1.0)], kinds=np.where(self.q > 0, 0, 1))
         self.strength = self.default_pointer_charge
         self.sign = 0  # pointer charge = sign * strength
         self.walls = True
@@ -140,4 +142,4 @@ class Charges(app.Scene):
 
 
 if __name__ == "__main__":
-    app.main(Charges)
+    main(Charges)

@@ -11,13 +11,15 @@ import numpy as np
 
 import taichi_quantum as tq
 
-from . import app
+from .app import Scene
+from .cli import main
+from .render import COLOUR_AGE, COLOUR_SPEED, Painter
 
 #: Where unused particles wait, far below the view (they are never drawn there).
 PARK = (0.0, -1.0e3)
 
 
-class Fountain(app.Scene):
+class Fountain(Scene):
     name = "fountain"
     title = "Fountain"
     summary = ("a particle fountain coming out of the mouse pointer: random velocities in an upward cone, "
@@ -52,10 +54,10 @@ class Fountain(app.Scene):
         self.ids = self.world.add_particles(np.tile(PARK, (n, 1)))
         self.drag = self.world.add(tq.Drag(self.ids, k1=self.rng.uniform(0, self.k1_max, n),
                                            k2=self.rng.uniform(0, self.k2_max, n)))
-        self.painter = app.Painter(n, palette=[(1, 1, 1)],
-                                   gradient=[(1.0, 0.95, 0.7), (1.0, 0.45, 0.1), (0.35, 0.1, 0.45)])
+        self.painter = Painter(n, palette=[(1, 1, 1)],
+                               gradient=[(1.0, 0.95, 0.7), (1.0, 0.45, 0.1), (0.35, 0.1, 0.45)])
         self.rate = self.default_rate
-        self.colour_mode = app.COLOUR_AGE
+        self.colour_mode = COLOUR_AGE
         self.emitter = self.view.to_world((0.5, 0.15))
         self.reset()
 
@@ -73,7 +75,7 @@ class Fountain(app.Scene):
             self.emitter = pointer
         for key in inp.pressed:
             if key == "c":
-                self.colour_mode = app.COLOUR_SPEED if self.colour_mode == app.COLOUR_AGE else app.COLOUR_AGE
+                self.colour_mode = COLOUR_SPEED if self.colour_mode == COLOUR_AGE else COLOUR_AGE
             elif key in ("down", "["):
                 self.rate = max(self.rate / 1.5, 100.0)
             elif key in ("up", "]"):
@@ -105,7 +107,7 @@ class Fountain(app.Scene):
 
     def paint(self, frame_dt: float) -> float:
         speed_scale = self.speed_range[1]
-        scale = 2.5 if self.colour_mode == app.COLOUR_AGE else speed_scale
+        scale = 2.5 if self.colour_mode == COLOUR_AGE else speed_scale
         return self.painter.paint(self.world.render_field, self.world.count, *self.view.origin,
                                   1.0 / self.view.width, 1.0 / self.view.height, self.colour_mode,
                                   self.world.time, 1.0 / frame_dt, scale)
@@ -118,14 +120,14 @@ class Fountain(app.Scene):
         return int(np.count_nonzero(self.born > -np.inf))
 
     def hud(self) -> list:
-        colour = "age" if self.colour_mode == app.COLOUR_AGE else "speed"
+        colour = "age" if self.colour_mode == COLOUR_AGE else "speed"
         return [f"emission {self.rate:,.0f} /s (up/down)", f"in flight {self.alive:,}", f"colour by {colour} (c)",
                 "space pause  r reset  p shot  h HUD  esc quit"]
 
     def widgets(self, ui) -> None:
         self.rate = ui.slider_float("emission /s", self.rate, 0.0, 200_000.0)
-        by_speed = ui.checkbox("colour by speed (c)", self.colour_mode == app.COLOUR_SPEED)
-        self.colour_mode = app.COLOUR_SPEED if by_speed else app.COLOUR_AGE
+        by_speed = ui.checkbox("colour by speed (c)", self.colour_mode == COLOUR_SPEED)
+        self.colour_mode = COLOUR_SPEED if by_speed else COLOUR_AGE
 
     def stats(self) -> dict:
         emitted_now = len(self.last_ids)
@@ -137,4 +139,4 @@ class Fountain(app.Scene):
 
 
 if __name__ == "__main__":
-    app.main(Fountain)
+    main(Fountain)

@@ -18,7 +18,7 @@ import time
 
 from taichi_quantum.cli import OneLineParser, check_output_folder
 
-SCENES = ("fountain", "charges", "springs")
+from .catalog import SCENES
 
 
 def run_scene(name: str, out: str, frames: int, renderer: str, cache: str | None = None) -> dict:

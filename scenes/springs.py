@@ -9,41 +9,19 @@ import math
 import numpy as np
 
 import taichi_quantum as tq
+from taichi_quantum.builders import highest_frequency, sheet_positions, sheet_springs
 
-from . import app
+from .app import Scene
+from .cli import main
+from .render import Painter
 
 FREE, PINNED, DRAGGED = 0, 1, 2
+#: Power iterations for the network's highest mode (a fixed count keeps the start-up short; the
+#: estimate approaches the eigenvalue from below, 0.5 % low at the default 1,000 particles).
+MODE_ITERATIONS = 150
 
 
-def grid_springs(cols: int, rows: int) -> np.ndarray:
-    """Spring pairs of a cols x rows grid (id = row * cols + col): structural and shear."""
-    ids = np.arange(rows * cols).reshape(rows, cols)
-    pairs = [np.stack([ids[:, :-1].ravel(), ids[:, 1:].ravel()], axis=1),      # horizontal
-             np.stack([ids[:-1, :].ravel(), ids[1:, :].ravel()], axis=1),      # vertical
-             np.stack([ids[:-1, :-1].ravel(), ids[1:, 1:].ravel()], axis=1),   # shear \
-             np.stack([ids[:-1, 1:].ravel(), ids[1:, :-1].ravel()], axis=1)]   # shear /
-    return np.concatenate(pairs)
-
-
-def highest_mode(x: np.ndarray, pairs: np.ndarray, iterations: int = 150) -> float:
-    """Largest eigenvalue of the network's stiffness matrix at rest for k = 1 (power iteration):
-    the fastest mode of springs of stiffness k on masses m has omega^2 = k * this / m."""
-    n = np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1, keepdims=True)
-    unit = (x[pairs[:, 0]] - x[pairs[:, 1]]) / np.maximum(n, 1e-12)
-    u = np.random.default_rng(1).normal(size=x.shape)
-    lam = 0.0
-    for _ in range(iterations):
-        u /= np.linalg.norm(u)
-        f = unit * np.sum(unit * (u[pairs[:, 0]] - u[pairs[:, 1]]), axis=1, keepdims=True)
-        y = np.zeros_like(u)
-        np.add.at(y, pairs[:, 0], f)
-        np.add.at(y, pairs[:, 1], -f)
-        lam = float(np.sum(u * y))
-        u = y
-    return lam
-
-
-class Springs(app.Scene):
+class Springs(Scene):
     name = "springs"
     title = "Spring network"
     summary = ("a cloth of particle-particle springs hung from fixed-point springs; drag it with the mouse, "
@@ -85,21 +63,21 @@ class Springs(app.Scene):
         rows = max(2, n // cols)
         self.cols, self.rows = cols, rows
         h = self.width / (cols - 1)
-        col, row = np.meshgrid(np.arange(cols), np.arange(rows))
-        self.x0 = np.stack([-self.width / 2 + col.ravel() * h, self.top - row.ravel() * h], axis=1)
+        self.x0 = sheet_positions(cols, rows, spacing=h) + (-self.width / 2, self.top)
         self.world = tq.World(capacity=rows * cols, dim=2, integrator=self.options.integrator,
                               delta=self.options.delta, damping=self.default_damping, check_every=4)
         self.ids = self.world.add_particles(self.x0, masses=self.mass)
-        pairs = grid_springs(cols, rows)
+        pairs = sheet_springs(cols, rows)
         self.network = self.world.add(tq.Spring(pairs, stiffness=self.default_stiffness))
         pins = np.unique(np.r_[np.arange(0, cols, max(1, (cols - 1) // 6)), cols - 1])
         self.pins = self.world.add(tq.FixedSpring(pins, anchors=self.x0[pins], stiffness=self.default_pin_stiffness))
         self.mouse = self.world.add(tq.FixedSpring([0], anchors=self.x0[:1], stiffness=0.0))
         self.kinds = np.full(rows * cols, FREE, dtype=np.int32)
         self.kinds[pins] = PINNED
-        self.painter = app.Painter(rows * cols, palette=[(0.75, 0.85, 1.0), (1.0, 0.85, 0.2), (0.3, 1.0, 0.45)],
-                                   kinds=self.kinds, lines=pairs)
-        self.lambda_unit = highest_mode(self.x0, pairs)
+        self.painter = Painter(rows * cols, palette=[(0.75, 0.85, 1.0), (1.0, 0.85, 0.2), (0.3, 1.0, 0.45)],
+                               kinds=self.kinds, lines=pairs)
+        # largest stiffness eigenvalue for k = 1, m = 1: omega_max^2 = k * lambda_unit / m
+        self.lambda_unit = highest_frequency(self.x0, pairs, tolerance=0.0, max_iterations=MODE_ITERATIONS) ** 2
         self.stiffness, self.pin_stiffness = self.default_stiffness, self.default_pin_stiffness
         self.drag_stiffness = self.default_drag_stiffness
         self.dragged = -1
@@ -215,4 +193,4 @@ class Springs(app.Scene):
 Springs.controls = Springs.help_controls()
 
 if __name__ == "__main__":
-    app.main(Springs)
+    main(Springs)

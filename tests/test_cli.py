@@ -29,7 +29,7 @@ def cases(tmp: Path) -> dict:
             f"{m} wrong script schema": (m, ["--offscreen", "--frames", "1", "--script", str(tmp / "schema.json")]),
             f"{m} unknown flag": (m, ["--warp-drive"]),
         }
-    r, b, s, me = "taichi_quantum.report", "taichi_quantum.bench", "taichi_quantum.soak", "scenes.measure"
+    r, b, s, me = "taichi_quantum.report", "taichi_quantum.bench", "scenes.soak", "scenes.measure"
     out |= {
         f"{r} negative count": (r, ["--quick", "--long-ticks", "-3"]),
         f"{r} out is a file": (r, ["--quick", "--out", str(tmp / "blocker")]),
@@ -89,7 +89,7 @@ def test_bad_flag_gives_one_line_and_status_2(results, case):
 
 def test_soak_runs_and_reports(tmp_path):
     """A tiny soak (not a benchmark): the table comes out, the state stayed finite, status 0."""
-    proc = subprocess.run([sys.executable, "-m", "taichi_quantum.soak", "--scene", "springs", "--particles", "64",
+    proc = subprocess.run([sys.executable, "-m", "scenes.soak", "--scene", "springs", "--particles", "64",
                            "--ticks", "300", "--json"], cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]

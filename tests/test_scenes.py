@@ -16,9 +16,10 @@ import pytest
 from PIL import Image
 
 import taichi_quantum as tq
-from scenes import app
+from scenes import app, cli, render
 from scenes.charges import Charges
 from scenes.fountain import Fountain
+from scenes.input import InputState, ScriptedInput, check_script
 from scenes.springs import Springs
 
 SCENES = {"fountain": Fountain, "charges": Charges, "springs": Springs}
@@ -32,7 +33,7 @@ GENERATORS = {"fountain": [tq.Drag], "charges": [tq.Magnetism, tq.FixedMagnetism
 def ggui_available() -> bool:
     """Whether GGUI starts here (probed once, inside the session's Taichi runtime)."""
     try:
-        app.GGUIRenderer("probe", (64, 64), offscreen=True).close()
+        render.GGUIRenderer("probe", (64, 64), offscreen=True).close()
         return True
     except Exception:  # no Vulkan: GGUI cannot start
         return False
@@ -42,12 +43,12 @@ class Run:
     """One off-screen run kept open after its last frame, so the test can compare with the world."""
 
     def __init__(self, scene_cls, out, *argv, renderer="fallback"):
-        self.args = app.parse_args(scene_cls, ["--offscreen", "--out", str(out), "--size", SIZE,
+        self.args = cli.parse_args(scene_cls, ["--offscreen", "--out", str(out), "--size", SIZE,
                                                "--particles", str(SMALL[scene_cls.name]),
                                                "--renderer", renderer, *argv])
-        self.renderer = app.make_renderer(self.args.renderer, scene_cls.title, self.args.size, True)
-        self.scene = scene_cls(app.options_from(self.args))
-        self.app = app.App(self.scene, self.renderer, self.args, app.script_from(self.args, scene_cls))
+        self.renderer = render.make_renderer(self.args.renderer, scene_cls.title, self.args.size, True)
+        self.scene = scene_cls(cli.options_from(self.args))
+        self.app = app.App(self.scene, self.renderer, self.args, cli.script_from(self.args, scene_cls))
         self.status = self.app.run()
         self.summary = app.write_outputs(self.app)
         with open(os.path.join(out, f"{scene_cls.name}_stats.csv")) as fh:
@@ -202,7 +203,7 @@ def test_springs_mouse_drags_the_network(offscreen, tmp_path):
     assert r.scene.mouse.stiffness[0] == 0.0 and r.scene.mouse.ids[0] == grabbed
     # keys 1..N pick tq.INTEGRATORS, read at run time (a 7th integrator gets key 7)
     for k, name in enumerate(tq.INTEGRATORS[:9]):
-        r.scene.handle(app.InputState(pressed=(str(k + 1),)), np.zeros(2), False)
+        r.scene.handle(InputState(pressed=(str(k + 1),)), np.zeros(2), False)
         assert r.scene.world.integrator == name
     assert f"1-{len(tq.INTEGRATORS[:9])}" in dict(Springs.controls)
 
@@ -219,38 +220,38 @@ def test_springs_divergence_is_reported_and_exits_nonzero(offscreen, capsys):
 
 # -- generators, renderers ----------------------------------------------------------------------------
 def test_fallback_forced_by_environment(monkeypatch, capsys):
-    monkeypatch.setenv(app.RENDERER_ENV, "fallback")
-    args = app.parse_args(Charges, ["--offscreen"])
+    monkeypatch.setenv(render.RENDERER_ENV, "fallback")
+    args = cli.parse_args(Charges, ["--offscreen"])
     assert args.renderer == "fallback"
-    r = app.make_renderer(args.renderer, "t", (64, 64), True)
+    r = render.make_renderer(args.renderer, "t", (64, 64), True)
     try:
-        assert isinstance(r, app.FallbackRenderer)
+        assert isinstance(r, render.FallbackRenderer)
     finally:
         r.close()
     assert "fallback" in capsys.readouterr().out
-    assert app.parse_args(Charges, ["--renderer", "auto"]).renderer == "auto"  # the flag wins
+    assert cli.parse_args(Charges, ["--renderer", "auto"]).renderer == "auto"  # the flag wins
 
 
 def test_missing_vulkan_falls_back_with_one_line(monkeypatch, capsys):
     def no_vulkan(*_args, **_kwargs):
         raise RuntimeError("Vulkan must be available for GGUI")
 
-    monkeypatch.setattr(app.GGUIRenderer, "__init__", no_vulkan)
-    r = app.make_renderer("auto", "t", (64, 64), True)
+    monkeypatch.setattr(render.GGUIRenderer, "__init__", no_vulkan)
+    r = render.make_renderer("auto", "t", (64, 64), True)
     try:
-        assert isinstance(r, app.FallbackRenderer)
+        assert isinstance(r, render.FallbackRenderer)
     finally:
         r.close()
     out = capsys.readouterr().out.strip().splitlines()
     assert len(out) == 1 and "Vulkan" in out[0] and "mesa-vulkan-drivers" in out[0]
     with pytest.raises(RuntimeError, match="GGUI cannot start"):
-        app.make_renderer("ggui", "t", (64, 64), True)
+        render.make_renderer("ggui", "t", (64, 64), True)
 
 
 # -- input scripts and the command line ----------------------------------------------------------------
 def test_scripted_input_interpolates_and_holds():
-    s = app.ScriptedInput({"pointer": [[0, 0.0, 0.0], [10, 1.0, 0.5]], "hold": [["LMB", 2, 4]],
-                           "keys": [[3, "G"], [3, " "]]})
+    s = ScriptedInput({"pointer": [[0, 0.0, 0.0], [10, 1.0, 0.5]], "hold": [["LMB", 2, 4]],
+                       "keys": [[3, "G"], [3, " "]]})
     assert s.poll(5).pointer == pytest.approx((0.5, 0.25))
     assert s.poll(20).pointer == pytest.approx((1.0, 0.5))
     assert s.poll(2).pressed == ("LMB",) and "LMB" in s.poll(3).held and not s.poll(4).held
@@ -260,7 +261,7 @@ def test_scripted_input_interpolates_and_holds():
 @pytest.mark.parametrize("bad", [{"pointer": [[0, 1]]}, {"hold": [["XMB", 0, 1]]}, {"keys": [[0, 5]]}, {"mouse": []}, []])
 def test_bad_scripts_are_rejected(bad):
     with pytest.raises(ValueError):
-        app.check_script(bad)
+        check_script(bad)
 
 
 @pytest.mark.parametrize("argv", [["--frames", "x"], ["--particles", "0"], ["--size", "10x10"], ["--size", "big"],
@@ -269,7 +270,7 @@ def test_bad_scripts_are_rejected(bad):
                                   ["--script", "/nonexistent.json"]])
 def test_bad_flags_give_one_line_and_status_2(argv, capsys):
     with pytest.raises(SystemExit) as exit_info:
-        app.parse_args(Fountain, argv)
+        cli.parse_args(Fountain, argv)
     assert exit_info.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error" in err[0]
@@ -278,17 +279,17 @@ def test_bad_flags_give_one_line_and_status_2(argv, capsys):
 def test_bad_script_file_gives_one_line(tmp_path, capsys):
     path = write_script(tmp_path, {"keys": [[0]]})
     with pytest.raises(SystemExit) as exit_info:
-        app.parse_args(Fountain, ["--script", path])
+        cli.parse_args(Fountain, ["--script", path])
     assert exit_info.value.code == 2 and len(capsys.readouterr().err.strip().splitlines()) == 1
 
 
 @pytest.mark.parametrize("name", list(SCENES))
 def test_help_documents_every_option_and_control(name, capsys):
     with pytest.raises(SystemExit) as exit_info:
-        app.parse_args(SCENES[name], ["--help"])
+        cli.parse_args(SCENES[name], ["--help"])
     assert exit_info.value.code == 0
     text = capsys.readouterr().out
-    for action in app.build_parser(SCENES[name])._actions:
+    for action in cli.build_parser(SCENES[name])._actions:
         for flag in action.option_strings:
             assert flag in text
     for key, _ in app.COMMON_CONTROLS + tuple(SCENES[name].controls):
@@ -308,9 +309,9 @@ def test_demo_on_a_bare_machine(tmp_path):
     says in one line that GGUI is unavailable and how to get it, and the fallback writes its frames."""
     env = dict(os.environ, PYTHONPATH=os.getcwd(), VK_ICD_FILENAMES=str(tmp_path / "none.json"),
                VK_DRIVER_FILES=str(tmp_path / "none.json"))
-    for name in ("DISPLAY", "WAYLAND_DISPLAY", app.RENDERER_ENV):
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", render.RENDERER_ENV):
         env.pop(name, None)
-    r = subprocess.run([sys.executable, "-m", "taichi_quantum.demo", "--frames", "1", "--out", str(tmp_path)],
+    r = subprocess.run([sys.executable, "-m", "scenes.demo", "--frames", "1", "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0, r.stdout + r.stderr
     lines = [line for line in r.stdout.splitlines() if line.startswith("renderer:")]

@@ -1,4 +1,4 @@
-"""Soak test (a benchmark-style script, not a unit test): ``python -m taichi_quantum.soak``.
+"""Soak test (a benchmark-style script, not a unit test): ``python -m scenes.soak``.
 
 Runs each scene's physics headless -- the scene classes of ``scenes/`` with their default set-up
 (fountain: 100,000 particles, drag, gravity and respawn; charges: pairwise magnetism, the pointer
@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import resource
 import sys
 import time
 
@@ -23,8 +24,10 @@ import taichi_quantum as tq
 from taichi_quantum.cli import OneLineParser, positive_int
 from taichi_quantum.runtime import ARCHS, PRECISIONS
 
-SCENES = ("fountain", "charges", "springs")
-FRAME_DT = 1 / 60  # s, the scenes' frame time
+from .app import OFFSCREEN_FRAME_DT, Options
+from .catalog import SCENES
+from .input import ScriptedInput
+
 WARMUP_FRAMES = 30  # compiles every kernel before the clock and the memory baseline start
 
 
@@ -37,27 +40,17 @@ def rss_mib() -> float:
                     return int(line.split()[1]) / 1024
     except OSError:
         pass
-    import resource
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
-def _scene_class(name: str):
-    import importlib
-    module = importlib.import_module(f"scenes.{name}")
-    return {"fountain": "Fountain", "charges": "Charges", "springs": "Springs"}[name], module
 
 
 def soak_scene(name: str, ticks: int, particles: int | None, integrator: str | None, report_every: float,
                log=print) -> dict:
     """Run one scene's physics for at least ``ticks`` ticks; returns the measured figures."""
-    from scenes import app
-
-    cls_name, module = _scene_class(name)
-    scene_cls = getattr(module, cls_name)
-    options = app.Options(particles=particles or scene_cls.default_particles,
+    scene_cls = SCENES[name]
+    options = Options(particles=particles or scene_cls.default_particles,
                           integrator=integrator or scene_cls.default_integrator, delta=scene_cls.default_delta)
     scene = scene_cls(options)
-    script = app.ScriptedInput(scene_cls.script)
+    script = ScriptedInput(scene_cls.script)
     period = 1 + max([f for f, *_ in scene_cls.script.get("pointer", [])] +
                      [f for *_, f in scene_cls.script.get("hold", [])] +
                      [f for f, _ in scene_cls.script.get("keys", [])] + [0])
@@ -71,8 +64,8 @@ def soak_scene(name: str, ticks: int, particles: int | None, integrator: str | N
         nonlocal frame
         inp = script.poll(frame % period)  # the scene's default input, replayed in a loop
         scene.handle(inp, scene.view.to_world(inp.pointer), False)
-        scene.before_simulate(FRAME_DT)
-        world.simulate(FRAME_DT)
+        scene.before_simulate(OFFSCREEN_FRAME_DT)
+        world.simulate(OFFSCREEN_FRAME_DT)
         scene.after_simulate()
         frame += 1
 
@@ -120,9 +113,9 @@ def table(results: list) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = OneLineParser(prog="python -m taichi_quantum.soak", description=__doc__.split("\n\n")[0],
+    p = OneLineParser(prog="python -m scenes.soak", description=__doc__.split("\n\n")[0],
                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scene", choices=SCENES + ("all",), default="all", help="which scene to soak (default all)")
+    p.add_argument("--scene", choices=(*SCENES, "all"), default="all", help="which scene to soak (default all)")
     p.add_argument("--ticks", type=positive_int, default=1_000_000, metavar="N",
                    help="ticks per scene after warm-up (default 1,000,000)")
     p.add_argument("--particles", type=positive_int, default=None, metavar="N",
@@ -142,10 +135,6 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if not (math.isfinite(args.report_every) and args.report_every > 0):
         p.error(f"argument --report-every: must be a positive number of seconds, got {args.report_every}")
-    try:
-        import scenes.app  # noqa: F401 (the soak runs the scenes' own set-ups)
-    except ImportError as err:
-        p.error(f"the scenes are not importable ({err}); run from the project's root")
     tq.init(arch=args.arch, precision=args.precision, threads=args.threads)
     results = []
     for name in SCENES if args.scene == "all" else (args.scene,):

@@ -1,0 +1,164 @@
+"""The command line of ``python -m scenes.NAME``: :func:`build_parser` (every flag, the controls and
+the script format in ``--help``), :func:`parse_args` (bad input: one line, exit status 2),
+:func:`options_from` and :func:`script_from` (what the scene and the loop are built from),
+:func:`run` (one scene from arguments) and :func:`main` (the entry point).
+
+The top floor of the shared scene code: it imports ``scenes.app``, ``scenes.render`` and
+``scenes.input``; nothing below imports it.
+"""
+import argparse
+import json
+import math
+import os
+import re
+import sys
+
+import taichi_quantum as tq
+from taichi_quantum.cli import OneLineParser, check_output_folder, non_negative_int, positive_int
+from taichi_quantum.runtime import ARCHS, PRECISIONS
+
+from .app import COMMON_CONTROLS, App, Options, write_outputs
+from .input import ScriptedInput, check_script
+from .render import RENDERER_ENV, RENDERERS, make_renderer
+
+
+def _delta(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, e.g. 0.004166, got {text!r}") from None
+    if not math.isfinite(value) or not 0 < value <= 0.1:
+        raise argparse.ArgumentTypeError(f"must be in (0, 0.1] s, got {text}")
+    return value
+
+
+def _size(text: str) -> tuple:
+    m = re.fullmatch(r"(\d+)[xX](\d+)", text.strip())
+    if not m:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 800x600, got {text!r}")
+    w, h = int(m.group(1)), int(m.group(2))
+    if not (64 <= w <= 4096 and 64 <= h <= 4096):
+        raise argparse.ArgumentTypeError(f"width and height must be in 64..4096, got {w}x{h}")
+    return w, h
+
+
+def _controls_text(scene_cls) -> str:
+    rows = list(COMMON_CONTROLS) + list(scene_cls.controls)
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
+
+
+def build_parser(scene_cls) -> argparse.ArgumentParser:
+    w, h = scene_cls.default_size
+    epilog = (f"controls (window; off screen the same keys can come from --script):\n{_controls_text(scene_cls)}\n\n"
+              "script file (JSON, window coordinates 0..1 from the bottom-left, frames from 0):\n"
+              '  {"pointer": [[frame, x, y], ...], "hold": [["LMB", first, last], ...], "keys": [[frame, "g"], ...]}\n'
+              "  pointer: key frames, linear in between; hold: a mouse button (LMB/RMB/MMB) held for frames\n"
+              "  first..last-1; keys: a key pressed at a frame. Without --script, --offscreen plays the scene's\n"
+              "  default script.\n\n"
+              f"renderer: GGUI (Vulkan) by default; without Vulkan the ti.GUI fallback is used (also forced by\n"
+              f"  --renderer fallback or {RENDERER_ENV}=fallback). Software Vulkan: apt-get install mesa-vulkan-drivers.\n"
+              "off screen: DIR gets NAME_00000.png ... (every K-th frame), NAME_stats.csv (per frame: time, ticks,\n"
+              "  count, energy, timings, scene columns) and NAME_summary.json (fps, start-to-first-frame time).")
+    p = OneLineParser(prog=f"python -m scenes.{scene_cls.name}", description=f"{scene_cls.title}: {scene_cls.summary}",
+                epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--arch", choices=[a for a in ARCHS], default="cpu", help="Taichi backend (default cpu)")
+    p.add_argument("--integrator", choices=list(tq.INTEGRATORS), default=scene_cls.default_integrator,
+                   help=f"integrator (default {scene_cls.default_integrator})")
+    p.add_argument("--particles", type=positive_int, metavar="N", default=scene_cls.default_particles,
+                   help=f"{scene_cls.particles_help} (default {scene_cls.default_particles})")
+    p.add_argument("--precision", choices=list(PRECISIONS), default="f32", help="real type (default f32)")
+    p.add_argument("--delta", type=_delta, metavar="SECONDS", default=scene_cls.default_delta,
+                   help=f"fixed tick length in s (default {scene_cls.default_delta:.6g}); key i toggles all-frame mode")
+    p.add_argument("--offscreen", action="store_true", help="render without a window and write PNG frames to --out")
+    p.add_argument("--frames", type=non_negative_int, metavar="N", default=None,
+                   help="frames to run (default: 120 off screen, unlimited in a window; 0 = unlimited in a window)")
+    p.add_argument("--out", default="out", metavar="DIR", help="folder for frames, stats and screenshots (default out)")
+    p.add_argument("--every", type=positive_int, metavar="K", default=1, help="off screen, write every K-th frame (default 1)")
+    p.add_argument("--size", type=_size, metavar="WxH", default=(w, h), help=f"window / image size WxH (default {w}x{h})")
+    p.add_argument("--seed", type=non_negative_int, metavar="S", default=0, help="random seed of the initial state (default 0)")
+    p.add_argument("--script", default=None, metavar="FILE", help="JSON input script (see below); default: the scene's own off screen")
+    p.add_argument("--renderer", choices=list(RENDERERS), default=None,
+                   help=f"auto (GGUI, else fallback), ggui or fallback (default: ${RENDERER_ENV} or auto)")
+    p.add_argument("--no-hud", action="store_true", help="start with the HUD hidden (key h)")
+    p.add_argument("--log", default=None, metavar="FILE", help="also write the per-frame stats CSV to this file (window too)")
+    p.add_argument("--threads", type=positive_int, metavar="N", default=None, help="CPU threads for Taichi (default: all)")
+    return p
+
+
+def parse_args(scene_cls, argv=None) -> argparse.Namespace:
+    """Parse and check the command line; bad input prints one line and exits with status 2."""
+    p = build_parser(scene_cls)
+    args = p.parse_args(argv)
+    check_output_folder(p, args.out)
+    if args.renderer is None:
+        env = os.environ.get(RENDERER_ENV, "auto") or "auto"
+        if env not in RENDERERS:
+            p.error(f"{RENDERER_ENV} must be one of {', '.join(RENDERERS)}, got {env!r}")
+        args.renderer = env
+    if args.frames is None:
+        args.frames = 120 if args.offscreen else None
+    elif args.frames == 0:
+        if args.offscreen:
+            p.error("argument --frames: must be >= 1 off screen")
+        args.frames = None
+    args.script_data = None
+    if args.script is not None:
+        try:
+            with open(args.script) as fh:
+                args.script_data = check_script(json.load(fh))
+        except OSError as err:
+            p.error(f"argument --script: cannot read {args.script!r}: {err.strerror}")
+        except (ValueError, json.JSONDecodeError) as err:
+            p.error(f"argument --script: {args.script!r}: {str(err).splitlines()[0]}")
+    return args
+
+
+def options_from(args) -> Options:
+    return Options(particles=args.particles, integrator=args.integrator, delta=args.delta, seed=args.seed,
+                   size=args.size)
+
+
+def script_from(args, scene_cls) -> ScriptedInput | None:
+    """--script if given, else the scene's default script off screen, else none (live input only)."""
+    if args.script_data is not None:
+        return ScriptedInput(args.script_data)
+    return ScriptedInput(scene_cls.script) if args.offscreen else None
+
+
+def run(scene_cls, argv=None, init: bool = True) -> int:
+    """Run a scene from command-line arguments; returns the exit status.
+
+    init=False keeps the current Taichi runtime (tests run scenes inside their own session).
+    """
+    args = parse_args(scene_cls, argv)
+    if init:
+        tq.init(arch=args.arch, precision=args.precision, threads=args.threads)
+    script = script_from(args, scene_cls)
+    try:
+        renderer = make_renderer(args.renderer, scene_cls.title, args.size, args.offscreen)
+    except RuntimeError as err:
+        print(f"python -m scenes.{scene_cls.name}: {err}", file=sys.stderr)
+        return 1
+    scene = app = None
+    try:
+        scene = scene_cls(options_from(args))
+        app = App(scene, renderer, args, script)
+        status = app.run()
+        if args.offscreen:
+            summary = write_outputs(app)
+            fps = f"{summary['fps']:.1f} fps" if summary["fps"] else "fps n/a"
+            print(f"{scene.name}: {app.frame} frames ({renderer.name}, {fps}) -> "
+                  f"{os.path.join(args.out, scene.name)}_*.png, {scene.name}_stats.csv, {scene.name}_summary.json")
+        return status
+    finally:
+        if app is not None:
+            app.close()
+        if scene is not None:
+            scene.close()
+        renderer.close()
+
+
+def main(scene_cls) -> None:
+    """Entry point of ``python -m scenes.NAME``."""
+    sys.exit(run(scene_cls, sys.argv[1:]))

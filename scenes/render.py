@@ -1,0 +1,340 @@
+"""What reaches the screen: the :class:`View` (world rectangle <-> window coordinates), the
+:class:`Painter` (one kernel that maps the world's render field to screen positions and colours),
+the two renderers (:class:`GGUIRenderer`, Vulkan; :class:`FallbackRenderer`, ti.GUI without
+Vulkan), :func:`make_renderer` and the HUD text drawn on ti.GUI canvases.
+
+Data flows one way: world render field -> :class:`Painter` -> renderer. Imports only ``scenes.input``
+(a renderer polls the window into an :class:`~scenes.input.InputState`).
+"""
+import numpy as np
+import taichi as ti
+
+from .input import BUTTONS, InputState, key_name
+
+#: Environment variable that picks the renderer like ``--renderer`` (the flag wins).
+RENDERER_ENV = "TQ_RENDERER"
+RENDERERS = ("auto", "ggui", "fallback")
+HUD_PANEL = (0.01, 0.01, 0.46, 0.56)  # GGUI window HUD panel: x, y from the top-left, width, height
+
+
+# -- the view and the painter --------------------------------------------------------------------
+class View:
+    """The world rectangle shown in the window: centre (m) and height (m); the width follows the
+    window's aspect ratio so circles stay round."""
+
+    def __init__(self, center, height: float, size):
+        self.height = float(height)
+        self.width = self.height * size[0] / size[1]
+        self.origin = np.array([center[0] - self.width / 2, center[1] - self.height / 2])
+
+    def to_world(self, pointer) -> np.ndarray:
+        return self.origin + np.array([pointer[0] * self.width, pointer[1] * self.height])
+
+    def to_screen(self, xy) -> np.ndarray:
+        return (np.asarray(xy, dtype=float) - self.origin) / np.array([self.width, self.height])
+
+    def contains(self, xy, margin: float = 0.0) -> np.ndarray:
+        u = self.to_screen(xy)
+        return np.all((u >= -margin) & (u <= 1 + margin), axis=-1)
+
+
+COLOUR_KIND, COLOUR_AGE, COLOUR_SPEED = 0, 1, 2
+
+
+@ti.data_oriented
+class Painter:
+    """Screen positions and colours of a scene's particles, filled from the world's render field by
+    one kernel per frame; slots at or beyond ``count`` are parked off the canvas, so GGUI can draw
+    the whole field.
+
+    pos (capacity,) window coordinates; colour (capacity,) RGB; kind (capacity,) palette index;
+    birth (capacity,) s, and prev (capacity,) m, the last drawn positions, for age and speed colours.
+    lines: (2 * n_lines,) particle ids, two per segment (springs). marker_pos, marker_colour: one
+    marker (the pointer charge, the mouse spring's anchor), hidden off the canvas until ``mark``.
+    """
+
+    def __init__(self, capacity: int, palette, gradient=None, kinds=None, lines=None):
+        """palette: RGB per kind; gradient: three RGB stops for age/speed colours; kinds: (capacity,)
+        palette indices (default 0); lines: (M, 2) particle ids of the segments to draw."""
+        self.capacity = capacity
+        lines = np.zeros((0, 2), np.int32) if lines is None else np.asarray(lines, np.int32).reshape(-1, 2)
+        self.n_lines = len(lines)
+        fb = ti.FieldsBuilder()
+        self.pos = ti.Vector.field(2, ti.f32)
+        self.colour = ti.Vector.field(3, ti.f32)
+        self.prev = ti.Vector.field(2, ti.f32)
+        self.kind = ti.field(ti.i32)
+        self.birth = ti.field(ti.f32)
+        fb.dense(ti.i, capacity).place(self.pos, self.colour, self.prev, self.kind, self.birth)
+        self.palette = ti.Vector.field(3, ti.f32)
+        fb.dense(ti.i, len(palette)).place(self.palette)
+        self.gradient = ti.Vector.field(3, ti.f32)  # three stops: value 0, 0.5, 1
+        fb.dense(ti.i, 3).place(self.gradient)
+        self.lines = ti.field(ti.i32)
+        fb.dense(ti.i, max(1, 2 * self.n_lines)).place(self.lines)
+        self.marker_pos = ti.Vector.field(2, ti.f32)
+        self.marker_colour = ti.Vector.field(3, ti.f32)
+        fb.dense(ti.i, 1).place(self.marker_pos, self.marker_colour)
+        self._tree = fb.finalize()
+        # one upload kernel: Taichi compiles from_numpy and element writes once per field
+        self._upload(np.asarray(palette, np.float32),
+                     np.asarray(gradient if gradient is not None else [(0, 0, 0)] * 3, np.float32),
+                     np.zeros(capacity, np.int32) if kinds is None else np.asarray(kinds, np.int32),
+                     np.resize(lines.reshape(-1), max(1, 2 * self.n_lines)).astype(np.int32))
+        self.mark(None)
+
+    @ti.kernel
+    def _upload(self, palette: ti.types.ndarray(), gradient: ti.types.ndarray(), kinds: ti.types.ndarray(),
+                lines: ti.types.ndarray()):
+        for i in range(palette.shape[0]):
+            self.palette[i] = ti.Vector([palette[i, 0], palette[i, 1], palette[i, 2]])
+        for i in range(3):
+            self.gradient[i] = ti.Vector([gradient[i, 0], gradient[i, 1], gradient[i, 2]])
+        for i in range(kinds.shape[0]):
+            self.kind[i] = kinds[i]
+        for i in range(lines.shape[0]):
+            self.lines[i] = lines[i]
+
+    @ti.kernel
+    def _set_marker(self, x: ti.f32, y: ti.f32, r: ti.f32, g: ti.f32, b: ti.f32):
+        self.marker_pos[0] = ti.Vector([x, y])
+        self.marker_colour[0] = ti.Vector([r, g, b])
+
+    @ti.kernel
+    def set_kind(self, i: ti.i32, kind: ti.i32):
+        self.kind[i] = kind
+
+    def destroy(self) -> None:
+        if self._tree is not None:
+            self._tree.destroy()
+            self._tree = None
+
+    @ti.func
+    def ramp(self, value):
+        """The three-stop gradient at value in [0, 1] (f32 throughout, whatever the default real)."""
+        t = ti.min(ti.max(ti.cast(value, ti.f32), ti.f32(0.0)), ti.f32(1.0)) * ti.f32(2.0)
+        c = self.gradient[0] + (self.gradient[1] - self.gradient[0]) * t
+        if t > 1:
+            c = self.gradient[1] + (self.gradient[2] - self.gradient[1]) * (t - ti.f32(1.0))
+        return c
+
+    @ti.kernel
+    def paint(self, src: ti.template(), n: ti.i32, ox: ti.f32, oy: ti.f32, sx: ti.f32, sy: ti.f32,
+              mode: ti.i32, now: ti.f32, inv_dt: ti.f32, scale: ti.f32) -> ti.f32:
+        """Fill pos/colour; return the largest distance of a particle from the view centre in view
+        sizes (1e6 for a non-finite one), for the scene's explosion check."""
+        extent = ti.f32(0.0)
+        for i in range(self.capacity):
+            if i < n:
+                p = src[i]
+                u = ti.Vector([(p.x - ox) * sx, (p.y - oy) * sy])
+                self.pos[i] = u
+                if mode == 0:
+                    self.colour[i] = self.palette[self.kind[i]]
+                elif mode == 1:
+                    self.colour[i] = self.ramp((now - self.birth[i]) / scale)
+                else:
+                    self.colour[i] = self.ramp((p - self.prev[i]).norm() * inv_dt / scale)
+                self.prev[i] = p
+                d = ti.max(ti.abs(u.x - ti.f32(0.5)), ti.abs(u.y - ti.f32(0.5)))
+                if not d < ti.f32(1e6):  # also true for NaN
+                    d = ti.f32(1e6)
+                ti.atomic_max(extent, d)
+            else:
+                self.pos[i] = ti.Vector([-10.0, -10.0], ti.f32)
+        return extent
+
+    def mark(self, screen_xy=None, colour=(1.0, 1.0, 1.0)) -> None:
+        """Show the marker at window coordinates ``screen_xy`` (None hides it off the canvas)."""
+        x, y = (-10.0, -10.0) if screen_xy is None else (float(screen_xy[0]), float(screen_xy[1]))
+        self._set_marker(x, y, *(float(c) for c in colour))
+
+    @ti.kernel
+    def mark_born(self, ids: ti.types.ndarray(), xy: ti.types.ndarray(), now: ti.f32):
+        """Respawned particles: birth time now, previous position the spawn point (no speed jump)."""
+        for t in range(ids.shape[0]):
+            i = ids[t]
+            self.birth[i] = now
+            self.prev[i] = ti.Vector([xy[t, 0], xy[t, 1]])
+
+
+def hex_colours(rgb: np.ndarray) -> np.ndarray:
+    """(n, 3) floats in [0, 1] -> 0xRRGGBB integers (ti.GUI's colour format)."""
+    c = np.clip(rgb * 255.0, 0, 255).astype(np.uint32)
+    return (c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2]
+
+
+# -- renderers -----------------------------------------------------------------------------------
+def _hud_text(gui, lines, alert: str | None) -> None:
+    """HUD lines at the top-left of a ti.GUI canvas, the alert (divergence) in red below them."""
+    y = 0.985
+    step = 17.0 / gui.res[1]
+    rows = list(lines) + (alert.split("\n") if alert else [])
+    if rows:  # a dark box behind the text keeps it legible over the particles
+        w = min(1.0, (12 + 7.6 * max(len(r) for r in rows)) / gui.res[0])
+        bottom = max(0.0, 1.0 - (8 + 17.0 * len(rows)) / gui.res[1])
+        gui.triangle((0.0, 1.0), (w, 1.0), (0.0, bottom), color=0x0C0C14)
+        gui.triangle((w, 1.0), (w, bottom), (0.0, bottom), color=0x0C0C14)
+    for line in lines:
+        gui.text(line, (0.01, y), font_size=15, color=0xF0F0F0)
+        y -= step
+    if alert:
+        for line in alert.split("\n"):
+            gui.text(line, (0.01, y), font_size=16, color=0xFF5050)
+            y -= step
+
+
+class GGUIRenderer:
+    """Taichi GGUI (Vulkan): a window, or off screen (``show_window=False``) with the HUD printed on
+    the saved frames by a ti.GUI compositor (GGUI's own widgets are not drawn off screen)."""
+
+    name = "ggui"
+
+    def __init__(self, title: str, size, offscreen: bool):
+        self.window = ti.ui.Window(title, tuple(size), vsync=False, show_window=not offscreen)
+        self.canvas = self.window.get_canvas()
+        self.offscreen = offscreen
+        self.size = tuple(size)
+        self.gui = None if offscreen else self.window.get_gui()
+        self._compositor = None
+        self._hud = ([], None)
+
+    @property
+    def running(self) -> bool:
+        return self.window.running
+
+    def poll(self) -> InputState:
+        pressed = tuple(key_name(e.key) for e in self.window.get_events(ti.ui.PRESS))
+        held = frozenset(b for b in BUTTONS if self.window.is_pressed(b))
+        return InputState(tuple(self.window.get_cursor_pos()), held, pressed)
+
+    def begin(self, background) -> None:
+        self.canvas.set_background_color(tuple(background))
+
+    def circles(self, painter: Painter, n: int, radius_px: float) -> None:
+        self.canvas.circles(painter.pos, radius=radius_px / self.size[1], per_vertex_color=painter.colour)
+
+    def marker(self, painter: Painter, radius_px: float) -> None:
+        self.canvas.circles(painter.marker_pos, radius=radius_px / self.size[1],
+                            per_vertex_color=painter.marker_colour)
+
+    def lines(self, painter: Painter, colour, width_px: float) -> None:
+        if painter.n_lines:
+            self.canvas.lines(painter.pos, width=width_px / self.size[1], indices=painter.lines,
+                              color=tuple(colour))
+
+    def hud(self, lines, alert, widgets=None, panel=None) -> None:
+        panel = panel or HUD_PANEL
+        if self.gui is None:
+            self._hud = (lines, alert)
+            return
+        with self.gui.sub_window("taichi_quantum", *panel) as w:
+            for line in lines:
+                w.text(line)
+            if alert:
+                w.text(alert, color=(1.0, 0.35, 0.35))
+            if widgets is not None:
+                widgets(w)
+
+    def end(self, path: str | None = None) -> None:
+        if not self.offscreen:
+            if path:
+                self.window.save_image(path)
+            self.window.show()
+            return
+        if path is None:
+            return
+        lines, alert = self._hud
+        if not lines and not alert:
+            self.window.save_image(path)
+            return
+        img = self.window.get_image_buffer_as_numpy()
+        if self._compositor is None:
+            self._compositor = ti.GUI("hud", self.size, show_gui=False)
+        self._compositor.set_image(np.ascontiguousarray(img[:, :, :3]))
+        _hud_text(self._compositor, lines, alert)
+        self._compositor.show(path)
+
+    def close(self) -> None:
+        if self._compositor is not None:
+            self._compositor.close()
+        self.window.destroy()
+
+
+class FallbackRenderer:
+    """ti.GUI: needs no Vulkan (X11 for a window, nothing at all off screen); circles and lines are
+    drawn from NumPy copies of the painter's fields, and the HUD is text (keys only, no widgets)."""
+
+    name = "fallback"
+
+    def __init__(self, title: str, size, offscreen: bool):
+        self.gui = ti.GUI(title, res=tuple(size), show_gui=not offscreen)
+        self.offscreen = offscreen
+        self.size = tuple(size)
+        self._pos = None
+
+    @property
+    def running(self) -> bool:
+        return self.gui.running
+
+    def poll(self) -> InputState:
+        pressed = tuple(key_name(e.key) for e in self.gui.get_events(ti.GUI.PRESS))
+        held = frozenset(b for b in BUTTONS if self.gui.is_pressed(b))
+        return InputState(tuple(self.gui.get_cursor_pos()), held, pressed)
+
+    def begin(self, background) -> None:
+        c = np.clip(np.asarray(background) * 255, 0, 255).astype(int)
+        self.gui.clear(int(c[0]) << 16 | int(c[1]) << 8 | int(c[2]))
+        self._pos = None
+
+    def _positions(self, painter: Painter) -> np.ndarray:
+        if self._pos is None:
+            self._pos = painter.pos.to_numpy()
+        return self._pos
+
+    def lines(self, painter: Painter, colour, width_px: float) -> None:
+        if painter.n_lines:
+            pos = self._positions(painter)
+            seg = painter.lines.to_numpy()[:2 * painter.n_lines].reshape(-1, 2)
+            c = hex_colours(np.asarray([colour]))[0]
+            self.gui.lines(pos[seg[:, 0]], pos[seg[:, 1]], radius=max(0.5, width_px / 2), color=int(c))
+
+    def circles(self, painter: Painter, n: int, radius_px: float) -> None:
+        pos = self._positions(painter)[:n]
+        shown = np.all((pos > -0.01) & (pos < 1.01), axis=1)  # ti.GUI draws every circle given
+        colours = hex_colours(painter.colour.to_numpy()[:n][shown])
+        if shown.any():
+            self.gui.circles(pos[shown], radius=radius_px, color=colours)
+
+    def marker(self, painter: Painter, radius_px: float) -> None:
+        pos = painter.marker_pos.to_numpy()[0]
+        colour = hex_colours(painter.marker_colour.to_numpy())[0]
+        self.gui.circle(pos, radius=radius_px, color=int(colour))
+
+    def hud(self, lines, alert, widgets=None, panel=None) -> None:
+        _hud_text(self.gui, lines, alert)
+
+    def end(self, path: str | None = None) -> None:
+        if self.offscreen and path is None:
+            return
+        self.gui.show(path)
+
+    def close(self) -> None:
+        self.gui.close()
+
+
+def make_renderer(choice: str, title: str, size, offscreen: bool):
+    """The renderer ``choice`` asks for; ``auto`` tries GGUI and falls back, with one line saying why
+    and how to get GGUI, when Vulkan is missing."""
+    if choice == "fallback":
+        print("renderer: fallback ti.GUI (forced by --renderer fallback or TQ_RENDERER=fallback)")
+        return FallbackRenderer(title, size, offscreen)
+    try:
+        return GGUIRenderer(title, size, offscreen)
+    except Exception as err:  # Taichi raises RuntimeError or its own GGUI exception types
+        if choice == "ggui":
+            raise RuntimeError(f"GGUI cannot start: {err}") from None
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        print(f"renderer: GGUI unavailable ({reason}); using the ti.GUI fallback "
+            "(for GGUI install a Vulkan driver, e.g. `apt-get install mesa-vulkan-drivers` for software Vulkan)")
+        return FallbackRenderer(title, size, offscreen)
