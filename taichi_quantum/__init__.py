@@ -6,12 +6,11 @@
 
 Importing this package never initialises Taichi; call :func:`init` first.
 """
+from .errors import ConvergenceWarning, SimulationDiverged, SolverNotConverged
 from .forces import Drag, FixedMagnetism, FixedSpring, ForceGenerator, Magnetism, Spring
-from .integrators import INTEGRATORS  # before .implicit: integrators imports it at its end
-from .implicit import ConvergenceWarning, ImplicitSolver, SolverNotConverged
+from .integrators import INTEGRATORS, STABILITY_LIMIT, ImplicitSolver, amplification
 from .runtime import init
-from .stability import STABILITY_LIMIT, amplification
-from .world import SimulationDiverged, World
+from .world import World
 
 __all__ = ["init", "World", "INTEGRATORS", "Drag", "Spring", "FixedSpring", "Magnetism", "FixedMagnetism",
            "ForceGenerator", "SimulationDiverged", "ImplicitSolver", "SolverNotConverged", "ConvergenceWarning",

@@ -77,3 +77,44 @@ def ids_in_world(arr: np.ndarray, name: str, count: int) -> None:
     if arr.size and (arr.min() < 0 or arr.max() >= count):
         bad = arr[(arr < 0) | (arr >= count)][0]
         raise ValueError(f"{name} contains unknown particle id {bad}: valid ids are 0..{count - 1}")
+
+
+def count(value, name: str, low: int = 0) -> int:
+    """A whole number (Python or NumPy int, bool excluded) ``>= low``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
+    if value < low:
+        raise ValueError(f"{name} must be >= {low}, got {value}")
+    return int(value)
+
+
+def boolean(value, name: str) -> bool:
+    """A Python or NumPy bool."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be a bool, got {type(value).__name__}")
+    return bool(value)
+
+
+def choice(value, name: str, options) -> str:
+    """One of the strings ``options``."""
+    if not isinstance(value, str):
+        raise TypeError(f"{name} must be a str, got {type(value).__name__}")
+    if value not in options:
+        raise ValueError(f"unknown {name} {value!r}: choose one of {', '.join(options)}")
+    return value
+
+
+def step(value, name: str) -> float:
+    """A time step (s): a finite real number > 0."""
+    return scalar(value, name, 0.0, low_open=True)
+
+
+def above(value, name: str, low: float, allow_inf: bool = False) -> float:
+    """A real number ``> low`` (``math.inf`` too when ``allow_inf``)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+    value = float(value)
+    if math.isnan(value) or value <= low or (math.isinf(value) and not allow_inf):
+        extra = " (math.inf disables it)" if allow_inf else ""
+        raise ValueError(f"{name} must be > {low}{extra}, got {value}")
+    return value

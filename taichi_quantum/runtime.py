@@ -6,7 +6,6 @@ is created. Calling ``init`` again resets Taichi: every world made before become
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import taichi as ti
@@ -62,12 +61,3 @@ def require_init() -> int:
         raise RuntimeError("taichi_quantum is not initialised: call tq.init(arch=..., precision=...) first")
     return RUNTIME.generation
 
-
-def is_finite_number(value) -> bool:
-    """True for a real, finite Python or NumPy number (bool excluded)."""
-    if isinstance(value, bool):
-        return False
-    try:
-        return math.isfinite(float(value))
-    except (TypeError, ValueError):
-        return False

@@ -1,5 +1,7 @@
-"""Snapshots: the full state of a :class:`~taichi_quantum.World` in one portable ``.npz`` file.
+"""Snapshots: the file format of a world's checkpoint, one portable ``.npz`` file.
 
+The world says what it is made of (``World.to_checkpoint`` / ``World.from_checkpoint``); this module
+owns only the file: the format, the atomic write and the validation of everything read back.
 ``world.save(path)`` writes, and ``tq.World.load(path)`` rebuilds, everything a tick reads:
 
 * the particles: row 0 of ``x``, ``v`` and ``a`` in the world's precision (``a`` is the acceleration
@@ -28,25 +30,13 @@ from fractions import Fraction
 
 import numpy as np
 
-from .forces import Drag, FixedMagnetism, FixedSpring, Magnetism, Spring
-from .implicit import ImplicitSolver
+from . import _checks
+from .forces import GENERATORS
+from .integrators import ImplicitSolver
 from .runtime import RUNTIME, require_init
 
 FORMAT = "taichi_quantum.snapshot"
 VERSION = 1
-
-#: Generator type -> (class, its constructor parameters with kind "ids" (int64 array), "array"
-#: (float64 array) or "scalar" (float)). Each parameter is read back through the public property of
-#: the same name, which returns the exact float64 values the generator uploads.
-_GENERATORS = {
-    "Drag": (Drag, (("ids", "ids"), ("k1", "array"), ("k2", "array"))),
-    "Spring": (Spring, (("pairs", "ids"), ("stiffness", "array"), ("rest_length", "array"))),
-    "FixedSpring": (FixedSpring, (("ids", "ids"), ("anchors", "array"), ("stiffness", "array"),
-                                  ("rest_length", "array"))),
-    "Magnetism": (Magnetism, (("ids", "ids"), ("k", "scalar"), ("eps", "scalar"))),
-    "FixedMagnetism": (FixedMagnetism, (("ids", "ids"), ("position", "array"), ("charge", "scalar"),
-                                        ("k", "scalar"), ("eps", "scalar"))),
-}
 
 
 def _fraction_text(value: Fraction) -> str:
@@ -59,81 +49,25 @@ def _check_path(path) -> str:
     return os.fspath(path)
 
 
-#: The implicit solver's (``World.solver``) settings, then its last-tick statistics (restored too,
-#: so a restored world reads the same numbers before its next tick).
-_SOLVER_SETTINGS = ("tolerance", "max_iterations", "on_failure")
-_SOLVER_STATS = ("iterations", "residual", "converged", "failures")
-
-
-def _integrator_settings(world) -> dict:
-    """Integrator settings besides its name: those of the implicit solver, ``World.solver``."""
-    return {name: getattr(world.solver, name) for name in _SOLVER_SETTINGS + _SOLVER_STATS}
-
-
-def _check_integrator_settings(settings: dict) -> None:
-    """Raise ValueError/TypeError unless ``settings`` could have come from :func:`_integrator_settings`
-    (the settings are checked by a throw-away solver's own setters, which allocate nothing)."""
-    unknown = sorted(set(settings) - set(_SOLVER_SETTINGS + _SOLVER_STATS))
-    if unknown:
-        raise ValueError(f"unknown integrator settings {unknown} (this version has "
-                         f"{sorted(_SOLVER_SETTINGS + _SOLVER_STATS)})")
-    ImplicitSolver(**{k: v for k, v in settings.items() if k in _SOLVER_SETTINGS})
-    kinds = {"iterations": (int,), "residual": (int, float), "converged": (bool,), "failures": (int,)}
-    for name, allowed in kinds.items():
-        value = settings.get(name, allowed[0]())
-        if isinstance(value, bool) != (allowed == (bool,)) or not isinstance(value, allowed):
-            raise TypeError(f"solver statistic {name!r} must be a {allowed[-1].__name__}, got {value!r}")
-
-
-def _set_integrator_settings(world, settings: dict) -> None:
-    """Restore what :func:`_integrator_settings` saved (checked by :func:`_check_integrator_settings`)."""
-    for name, value in settings.items():
-        setattr(world.solver, name, float(value) if name == "residual" else value)
-
-
-def save(world, path) -> None:
-    """Write ``world``'s full state to ``path`` (an ``.npz`` file, written exactly under that name).
+def save_checkpoint(path, settings: dict, particles: dict, generators: list) -> None:
+    """Write a world's checkpoint (``World.to_checkpoint``'s parts) to ``path`` (an ``.npz`` file,
+    written exactly under that name).
 
     The file is written to a temporary name in the same folder and renamed at the end, so an
     interrupted save never leaves a half-written snapshot under ``path``.
     """
-    world._check_alive()
     path = _check_path(path)
-    n, state = world.count, world._state
-    arrays = {}
-    for name, row in (("x", state.x), ("v", state.v), ("a", state.a)):
-        out = np.empty((n, world.dim), dtype=world._np_real)
-        if n:
-            state.read(n, row, out)
-        arrays[name] = out
-    arrays["render"] = world.render_positions()
-    arrays["inv_mass"] = world._inv_mass[:n].copy()
-    arrays["charge"] = world._charge[:n].copy()
+    arrays = dict(particles)
     kinds = []
-    for index, gen in enumerate(world._generators):
-        kind = type(gen).__name__
-        if kind not in _GENERATORS or type(gen) is not _GENERATORS[kind][0]:
+    for index, (kind, params) in enumerate(generators):
+        if kind not in GENERATORS:
             raise TypeError(f"cannot save generator {index} of type {kind}: snapshots know only "
-                            f"{', '.join(_GENERATORS)}")
+                            f"{', '.join(GENERATORS)}")
         kinds.append(kind)
-        for param, how in _GENERATORS[kind][1]:
-            value = getattr(gen, param)
-            arrays[f"gen{index}.{param}"] = np.asarray(value, dtype=np.int64 if how == "ids" else np.float64)
-    meta = {
-        "format": FORMAT, "version": VERSION,
-        "precision": RUNTIME.precision, "arch": RUNTIME.arch,
-        "capacity": world.capacity, "dim": world.dim, "count": n,
-        "integrator": world.integrator, "integrator_settings": _integrator_settings(world),
-        "gravity": [float(g) for g in world._gravity], "gravity_enabled": world._gravity_enabled,
-        "damping": world._damping, "delta": world._delta,
-        "max_ticks_per_frame": world.max_ticks_per_frame, "check_every": world.check_every,
-        "energy_growth_limit": world.energy_growth_limit, "energy_reference": world._energy_reference,
-        "energy_reference_due": world._energy_reference_due,
-        "time": _fraction_text(world._time), "tick_time": _fraction_text(world._tick_time),
-        "ticks": world.ticks, "dropped_time": world.dropped_time,
-        "acc_valid": world._acc_valid, "lead": world._lead, "last_dt": world._last_dt,
-        "generators": kinds,
-    }
+        arrays.update({f"gen{index}.{name}": value for name, value in params.items()})
+    meta = dict(settings, format=FORMAT, version=VERSION, precision=RUNTIME.precision, arch=RUNTIME.arch,
+                time=_fraction_text(settings["time"]), tick_time=_fraction_text(settings["tick_time"]),
+                generators=kinds)
     arrays["meta"] = np.array(json.dumps(meta))
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=".snapshot-", suffix=".npz", dir=folder)
@@ -232,11 +166,11 @@ def _read_generators(r: _Reader, count: int) -> list:
     """The generators of the snapshot, made (and so checked) by their own constructors, unbound."""
     generators = []
     for index, kind in enumerate(r.value("generators", (list,))):
-        if not isinstance(kind, str) or kind not in _GENERATORS:
+        if not isinstance(kind, str) or kind not in GENERATORS:
             r.fail(f"generator {index} has unknown type {kind!r}")
-        cls, params = _GENERATORS[kind]
+        cls = GENERATORS[kind]
         kwargs = {}
-        for param, how in params:
+        for param, how in cls.snapshot_fields:
             key = f"gen{index}.{param}"
             if how == "ids":
                 arr = r.array(key, np.int64, (-1,) if param == "ids" else (-1, 2))
@@ -252,8 +186,10 @@ def _read_generators(r: _Reader, count: int) -> list:
     return generators
 
 
-def load(world_class, path):
-    """Rebuild a world from the snapshot at ``path`` (see :meth:`World.load`)."""
+def load_checkpoint(path) -> tuple[dict, dict, list]:
+    """Read and check the snapshot at ``path``; returns ``World.from_checkpoint``'s parts
+    (settings, particle arrays, unbound generators). Creates no Taichi field; raises ``ValueError``
+    for anything corrupt, truncated or inconsistent."""
     require_init()
     path = _check_path(path)
     r = _Reader(path)
@@ -282,65 +218,25 @@ def load(world_class, path):
         r.fail(f"'gravity' must be a list of {dim} numbers, got {gravity!r}")
     number = (int, float)
     settings = dict(
-        capacity=capacity, dim=dim, integrator=r.value("integrator", (str,)),
+        capacity=capacity, dim=dim, count=count, integrator=r.value("integrator", (str,)),
         gravity=np.array(gravity, dtype=np.float64),
         gravity_enabled=r.value("gravity_enabled", (bool,)),
         damping=r.value("damping", number), delta=r.optional("delta", number),
         max_ticks_per_frame=r.value("max_ticks_per_frame", integer),
-        check_every=r.value("check_every", integer))
-    integrator_settings = r.value("integrator_settings", (dict,))
+        check_every=r.value("check_every", integer),
+        integrator_settings=r.value("integrator_settings", (dict,)))
     try:
-        _check_integrator_settings(integrator_settings)
-        growth_limit = world_class._check_growth_limit(r.value("energy_growth_limit", number))
+        ImplicitSolver.check_checkpoint(settings["integrator_settings"])
+        settings["energy_growth_limit"] = _checks.above(r.value("energy_growth_limit", number),
+                                                        "energy_growth_limit", 1.0, allow_inf=True)
     except (TypeError, ValueError) as err:
         r.fail(str(err))
     reference = r.optional("energy_reference", number, lambda e: _finite(e) and e > 0)
-    clock = dict(_time=r.fraction("time"), _tick_time=r.fraction("tick_time"),
-                 ticks=r.value("ticks", integer, lambda t: t >= 0),
-                 dropped_time=float(r.value("dropped_time", number, lambda t: _finite(t) and t >= 0)),
-                 _acc_valid=r.value("acc_valid", (bool,)), _lead=float(r.value("lead", number, _finite)),
-                 _last_dt=r.optional("last_dt", number, lambda t: _finite(t) and t > 0),
-                 _energy_reference=None if reference is None else float(reference),
-                 _energy_reference_due=r.value("energy_reference_due", (bool,)))
-    generators = _read_generators(r, count)
-
-    # Everything is checked: now build. The World constructor and setters re-check the settings;
-    # any failure from here on closes the half-built world, so nothing leaks.
-    world = None
-    try:
-        world = world_class(**settings)
-        _set_integrator_settings(world, integrator_settings)
-        world.energy_growth_limit = growth_limit
-        _restore_particles(world, **particles)
-        for gen in generators:
-            world.add(gen)
-        for name, value in clock.items():  # last: add() resets the caches these describe
-            setattr(world, name, value)
-    except (TypeError, ValueError) as err:
-        if world is not None:
-            world.close()
-        r.fail(f"its settings are invalid: {err}")
-    except BaseException:
-        if world is not None:
-            world.close()
-        raise
-    return world
-
-
-def _restore_particles(world, x, v, a, render, inv_mass, charge) -> None:
-    """Write the particle rows exactly (whole fields through ``from_numpy``, so no kernel converts
-    anything); rows past ``count`` and the stage rows 1-3 are zero, as in a fresh world."""
-    n, state, real = len(x), world._state, world._np_real
-    for field, rows in ((state.x, x), (state.v, v), (state.a, a)):
-        full = np.zeros(field.shape + (world.dim,), dtype=real)
-        full[0, :n] = rows
-        field.from_numpy(full)
-    full = np.zeros(state.render.shape + (world.dim,), dtype=np.float32)
-    full[:n] = render
-    state.render.from_numpy(full)
-    for field, host, values in ((state.inv_mass, world._inv_mass, inv_mass), (state.charge, world._charge, charge)):
-        host[:n] = values
-        full = np.zeros(field.shape, dtype=real)
-        full[:n] = values
-        field.from_numpy(full)
-    world._count = n
+    settings.update(time=r.fraction("time"), tick_time=r.fraction("tick_time"),
+                    ticks=r.value("ticks", integer, lambda t: t >= 0),
+                    dropped_time=float(r.value("dropped_time", number, lambda t: _finite(t) and t >= 0)),
+                    acc_valid=r.value("acc_valid", (bool,)), lead=float(r.value("lead", number, _finite)),
+                    last_dt=r.optional("last_dt", number, lambda t: _finite(t) and t > 0),
+                    energy_reference=None if reference is None else float(reference),
+                    energy_reference_due=r.value("energy_reference_due", (bool,)))
+    return settings, particles, _read_generators(r, count)

@@ -38,6 +38,7 @@ class ParticleState:
 
     def __init__(self, capacity: int, dim: int, real):
         self.capacity, self.dim, self.real = capacity, dim, real
+        self.np_real = "float64" if real == ti.f64 else "float32"
         self.slots = slots = padded_length(capacity)  # allocated length (>= capacity)
         fb = ti.FieldsBuilder()
         self.x = ti.Vector.field(dim, real)
@@ -111,8 +112,33 @@ class ParticleState:
         for i in range(n):
             self.render[i] = ti.cast(self.x[0, i] + ti.cast(remaining, self.real) * self.v[0, i], ti.f32)
 
-    def read_rows(self, n: int, row) -> np.ndarray:
-        out = np.empty((n, self.dim), dtype=np.float64 if self.real == ti.f64 else np.float32)
+    def read_rows(self, n: int, row, exact: bool = False) -> np.ndarray:
+        """Row 0 of ``row`` (x, v or a) for the first n particles: float64, or the world's own
+        precision with ``exact``."""
+        out = np.empty((n, self.dim), dtype=self.np_real)
         if n:
             self.read(n, row, out)
-        return out.astype(np.float64)
+        return out if exact else out.astype(np.float64)
+
+    def read_render_rows(self, n: int) -> np.ndarray:
+        """The render positions (n, dim), float32."""
+        out = np.empty((n, self.dim), dtype=np.float32)
+        if n:
+            self.read_render(n, out)
+        return out
+
+    def load_rows(self, x, v, a, render, inv_mass, charge) -> None:
+        """Replace whole fields: row 0 and the per-particle data of the first ``len(x)`` particles,
+        zero elsewhere (``from_numpy`` copies the bits; no kernel converts anything)."""
+        n = len(x)
+        for field, rows in ((self.x, x), (self.v, v), (self.a, a)):
+            full = np.zeros(field.shape + (self.dim,), dtype=self.np_real)
+            full[0, :n] = rows
+            field.from_numpy(full)
+        full = np.zeros(self.render.shape + (self.dim,), dtype=np.float32)
+        full[:n] = render
+        self.render.from_numpy(full)
+        for field, values in ((self.inv_mass, inv_mass), (self.charge, charge)):
+            full = np.zeros(field.shape, dtype=self.np_real)
+            full[:n] = values
+            field.from_numpy(full)

@@ -1,53 +1,35 @@
-"""The world: particles, force registries, gravity, damping and the clock.
+"""The world: a facade over the particle state, the generators, the integrator, the clock and the
+divergence monitor.
 
 One tick is the course's cycle, written as stages (Box2D-style)::
 
-    tick(dt):  the integrator's stage kernels (each gathers gravity + every generator's force for
-               its stage), then damping v *= damping ** dt   ->   tick_time += dt
+    tick(dt):  the integrator's stages (each gathers gravity + every generator's force for its
+               stage), then damping v *= damping ** dt   ->   tick_time += dt
 
-``simulate(frame_dt)`` is the course's frame-rate independence: the frame's time is added to
-``time``, whole ticks of exactly ``delta`` are run while at least ``delta`` of it remains, and the
-render positions are interpolated over the rest (``x + remaining * v``). With ``delta=None`` it is the
-old all-frame mode: one tick of ``frame_dt`` and no interpolation.
+``simulate(frame_dt)`` is the course's frame-rate independence (``clock``): the frame's time is
+added to ``time``, whole ticks of exactly ``delta`` are run while at least ``delta`` of it remains,
+and the render positions are interpolated over the rest (``x + remaining * v``). With
+``delta=None`` it is the old all-frame mode: one tick of ``frame_dt`` and no interpolation.
+``run(ticks)`` runs many ticks at once; a batch of ticks is one kernel launch where the world
+allows (see ``integrators.base``) and ends at every divergence check, so ``run``, ``simulate``
+and ``tick`` find a blow-up at the same tick.
 """
 from __future__ import annotations
 
 import math
-from fractions import Fraction
 
 import numpy as np
-import taichi as ti
 
 from . import _checks
-from .forces import ForceGenerator
-from .implicit import ImplicitSolver
-from .integrators import INTEGRATORS, REGISTRY, StageKernels
+from .clock import FixedStepClock
+from .diagnostics import DivergenceMonitor, likely_cause
+from .errors import SimulationDiverged
+from .forces import Binding, ForceGenerator
+from .integrators import INTEGRATORS, REGISTRY, ImplicitSolver, StepContext, Stages
+from .particles import Particles
 from .runtime import RUNTIME, require_init
+from .snapshot import load_checkpoint, save_checkpoint
 from .state import ParticleState
-
-#: Relative slack when comparing the clock with ``delta``, so frame times that add up to a whole
-#: number of ticks (60 x 1/60 s against 240 x 1/240 s) give the same number of ticks despite rounding.
-_CLOCK_SLACK = 1e-9
-
-#: Default ``World.energy_growth_limit``: a particle with a million times the world's whole energy
-#: scale is a blow-up, not physics (stable runs stay within a few times it; see ``check_energy``).
-DEFAULT_ENERGY_GROWTH_LIMIT = 1e6
-
-
-class SimulationDiverged(RuntimeError):
-    """Raised by ``tick``/``simulate`` when the state stops being finite or its energy explodes
-    (see ``check_every`` and ``energy_growth_limit``).
-
-    Attributes: ``tick`` (index of the tick after which it was found), ``time`` (s), ``particle``
-    (lowest offending id), ``cause`` (the likely reason, in words) and ``reason`` (what was found:
-    ``"non_finite"`` or ``"energy"``).
-    """
-
-    def __init__(self, tick: int, time: float, particle: int, cause: str, reason: str = "non_finite",
-                 detail: str = "has a non-finite position or velocity"):
-        self.tick, self.time, self.particle, self.cause, self.reason = tick, time, particle, cause, reason
-        super().__init__(f"simulation diverged at tick {tick} (t = {time:.6g} s): particle {particle} "
-                         f"{detail}; likely cause: {cause}")
 
 
 def _default_gravity(dim: int) -> tuple:
@@ -61,7 +43,7 @@ class World:
     integrator: one of ``INTEGRATORS``. gravity: acceleration vector (m/s^2), default -9.81 along y;
     gravity_enabled: the on/off switch. damping: fraction of velocity kept after one second, in
     [0, 1], applied per tick as ``v *= damping ** dt`` so it does not depend on the tick length.
-    delta: fixed tick length (s) for ``simulate``, or ``None`` for the all-frame mode.
+    delta: fixed tick length (s) for ``simulate`` and ``run``, or ``None`` for the all-frame mode.
     max_ticks_per_frame: cap on ticks per ``simulate`` call; time beyond it is dropped and counted
     in ``dropped_time``. check_every: every this many ticks, check (on the device, one number back
     per check) that the state is finite and that no particle's kinetic energy passed
@@ -75,78 +57,35 @@ class World:
                  gravity_enabled: bool = True, damping: float = 1.0, delta: float | None = 1 / 240,
                  max_ticks_per_frame: int = 8, check_every: int = 100):
         generation = require_init()
-        capacity = self._check_count(capacity, "capacity", 1)
-        if isinstance(dim, bool) or not isinstance(dim, int):
-            raise TypeError(f"dim must be an int, got {type(dim).__name__}")
+        capacity = _checks.count(capacity, "capacity", 1)
+        dim = _checks.count(dim, "dim", 0)
         if dim not in (2, 3):
             raise ValueError(f"dim must be 2 or 3, got {dim}")
-        self._check_integrator(integrator)
+        _checks.choice(integrator, "integrator", INTEGRATORS)
         gravity = _checks.vector(_default_gravity(dim) if gravity is None else gravity, "gravity", dim)
-        self._check_bool(gravity_enabled, "gravity_enabled")
+        gravity_enabled = _checks.boolean(gravity_enabled, "gravity_enabled")
         damping = _checks.scalar(damping, "damping", 0.0, 1.0)
         delta = self._check_delta(delta)
-        max_ticks = self._check_count(max_ticks_per_frame, "max_ticks_per_frame", 1)
-        check_every = self._check_count(check_every, "check_every", 0)
+        max_ticks = _checks.count(max_ticks_per_frame, "max_ticks_per_frame", 1)
+        check_every = _checks.count(check_every, "check_every", 0)
 
         self._generation = generation
         self._closed = False
         self._state = ParticleState(capacity, dim, RUNTIME.real)
-        self._np_real = np.dtype(RUNTIME.np_real)
+        self._particles = Particles(self._state)
         self._generators: list[ForceGenerator] = []
-        self._kernels: StageKernels | None = None
-        self._count = 0
-        self._inv_mass = np.zeros(capacity)  # host copies of the cold data
-        self._charge = np.zeros(capacity)
+        self._stages: Stages | None = None
         self._integrator = REGISTRY[integrator]()
-        self._gravity = gravity
-        self._gravity_enabled = bool(gravity_enabled)
+        self._gravity, self._gravity_enabled = gravity, gravity_enabled
         self._damping = damping
-        self._delta = delta
-        self.max_ticks_per_frame = max_ticks
-        self.check_every = check_every
-        self._time = Fraction(0)  # exact sums of the float frame and tick times
-        self._tick_time = Fraction(0)
-        self.ticks = 0  #: ticks run since creation
-        self.dropped_time = 0.0  #: seconds of frame time dropped by the tick cap, in total
-        self._acc_valid = False  # a[0] holds A(x, v) for the current state (Verlet/leapfrog)
-        self._lead = 0.0  # leapfrog: how far (s) the stored velocity leads the positions
-        self._last_dt = delta  # length of the last tick (for divergence messages)
-        self._energy_growth_limit = DEFAULT_ENERGY_GROWTH_LIMIT
-        self._energy_reference = None  # J (see check_energy)
-        self._energy_reference_due = True  # take it at the start of the next tick
+        self._clock = FixedStepClock(delta, max_ticks)
+        self._monitor = DivergenceMonitor(check_every)
         self._solver = ImplicitSolver()  # implicit_euler's settings and fields: kept across switches
         self._write_gravity()
 
-    # -- argument checks ---------------------------------------------------------------------------
-    @staticmethod
-    def _check_count(value, name: str, low: int) -> int:
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-            raise TypeError(f"{name} must be an int, got {type(value).__name__}")
-        if value < low:
-            raise ValueError(f"{name} must be >= {low}, got {value}")
-        return int(value)
-
-    @staticmethod
-    def _check_bool(value, name: str) -> None:
-        if not isinstance(value, (bool, np.bool_)):
-            raise TypeError(f"{name} must be a bool, got {type(value).__name__}")
-
-    @staticmethod
-    def _check_integrator(name) -> None:
-        if not isinstance(name, str):
-            raise TypeError(f"integrator must be a str, got {type(name).__name__}")
-        if name not in REGISTRY:
-            raise ValueError(f"unknown integrator {name!r}: choose one of {', '.join(INTEGRATORS)}")
-
     @staticmethod
     def _check_delta(delta):
-        if delta is None:
-            return None
-        return _checks.scalar(delta, "delta", 0.0, low_open=True)
-
-    @staticmethod
-    def _check_step(dt, name: str) -> float:
-        return _checks.scalar(dt, name, 0.0, low_open=True)
+        return None if delta is None else _checks.step(delta, "delta")
 
     def _check_alive(self) -> None:
         if self._closed:
@@ -162,10 +101,10 @@ class World:
         self._closed = True
         if self._generation == RUNTIME.generation:  # after a re-init Taichi has freed them already
             for gen in self._generators:
-                gen._destroy()
+                gen.destroy()
             self._solver.destroy()
             self._state.destroy()
-        self._kernels = None
+        self._stages = None
 
     def __enter__(self) -> "World":
         return self
@@ -173,27 +112,72 @@ class World:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    # -- snapshots ---------------------------------------------------------------------------------
+    # -- checkpoints (the snapshot file format is ``snapshot``'s) -----------------------------------
     def save(self, path) -> None:
         """Write the full state (particles, generators, settings, clock) to the ``.npz`` file
         ``path``; :meth:`load` restores it and the copy continues bitwise identically (same arch and
         precision). See :mod:`taichi_quantum.snapshot`."""
-        from . import snapshot
-        snapshot.save(self, path)
+        self._check_alive()
+        save_checkpoint(path, *self.to_checkpoint())
 
     @classmethod
     def load(cls, path) -> "World":
         """A new world restored from a snapshot written by :meth:`save`. Raises ``ValueError`` for a
         corrupt, truncated or mismatched file (e.g. another precision than ``tq.init``'s), having
         created nothing."""
-        from . import snapshot
-        return snapshot.load(cls, path)
+        parts = load_checkpoint(path)
+        try:
+            return cls.from_checkpoint(*parts)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"snapshot {path}: its settings are invalid: {err}") from None
+
+    def to_checkpoint(self) -> tuple[dict, dict, list]:
+        """What the world is made of: (settings and clock as plain values, particle arrays,
+        generators as ``(class name, constructor arguments)`` in registration order)."""
+        self._check_alive()
+        monitor = self._monitor
+        settings = {
+            "capacity": self.capacity, "dim": self.dim, "count": self.count,
+            "integrator": self.integrator, "integrator_settings": self._solver.checkpoint(),
+            "gravity": [float(g) for g in self._gravity], "gravity_enabled": self._gravity_enabled,
+            "damping": self._damping, "delta": self.delta,
+            "max_ticks_per_frame": self.max_ticks_per_frame, "check_every": self.check_every,
+            "energy_growth_limit": monitor.energy_growth_limit, "energy_reference": monitor.energy_reference,
+            "energy_reference_due": monitor.reference_due, "last_dt": monitor.last_dt,
+            **self._clock.checkpoint(), **self._integrator.checkpoint()}
+        generators = [(type(gen).__name__, gen.checkpoint()) for gen in self._generators]
+        return settings, self._particles.checkpoint(), generators
+
+    @classmethod
+    def from_checkpoint(cls, settings: dict, particles: dict, generators: list) -> "World":
+        """A new world from :meth:`to_checkpoint`'s parts (``generators`` as unbound generator
+        objects). The constructor and setters check every value; on any failure the half-built
+        world is closed, so nothing leaks."""
+        keys = ("capacity", "dim", "integrator", "gravity", "gravity_enabled", "damping", "delta",
+                "max_ticks_per_frame", "check_every")
+        world = cls(**{key: settings[key] for key in keys})
+        try:
+            world._solver.restore(settings["integrator_settings"])
+            world.energy_growth_limit = settings["energy_growth_limit"]
+            world._particles.restore(**particles)
+            for gen in generators:
+                world.add(gen)
+            # last: add() resets the caches these describe
+            world._clock.restore(settings["time"], settings["tick_time"], settings["ticks"], settings["dropped_time"])
+            world._integrator.restore(settings["acc_valid"], settings["lead"])
+            monitor = world._monitor
+            monitor.energy_reference, monitor.reference_due = settings["energy_reference"], settings["energy_reference_due"]
+            monitor.last_dt = settings["last_dt"]
+        except BaseException:
+            world.close()
+            raise
+        return world
 
     # -- read-only properties ----------------------------------------------------------------------
     @property
     def count(self) -> int:
         """Number of particles (ids 0..count-1)."""
-        return self._count
+        return self._particles.count
 
     @property
     def capacity(self) -> int:
@@ -205,24 +189,34 @@ class World:
 
     @property
     def time(self) -> float:
-        """Simulated clock (s): the sum of the frame times given to ``simulate`` (and ``tick``)."""
-        return float(self._time)
+        """Simulated clock (s): the sum of the frame times given to ``simulate`` (and ``tick``/``run``)."""
+        return self._clock.time
 
     @property
     def tick_time(self) -> float:
         """Timestamp (s) of the state: the sum of the tick lengths run so far."""
-        return float(self._tick_time)
+        return self._clock.tick_time
+
+    @property
+    def ticks(self) -> int:
+        """Ticks run since creation."""
+        return self._clock.ticks
+
+    @property
+    def dropped_time(self) -> float:
+        """Seconds of frame time dropped by the tick cap, in total (slow motion)."""
+        return self._clock.dropped_time
 
     @property
     def generators(self) -> tuple:
         return tuple(self._generators)
 
     @property
-    def stage_kernels(self) -> StageKernels:
-        """The compiled stage kernels for the current set of generators."""
-        if self._kernels is None:
-            self._kernels = StageKernels(self._state, tuple(self._generators))
-        return self._kernels
+    def stages(self) -> Stages:
+        """The stage functions and helper kernels for the current set of generators."""
+        if self._stages is None:
+            self._stages = Stages(self._state, tuple(self._generators))
+        return self._stages
 
     @property
     def solver(self) -> ImplicitSolver:
@@ -239,7 +233,7 @@ class World:
     @integrator.setter
     def integrator(self, name: str) -> None:
         self._check_alive()
-        self._check_integrator(name)
+        _checks.choice(name, "integrator", INTEGRATORS)
         if name != self._integrator.name:
             self._before_change()  # leapfrog's velocity is synchronised with x before switching
             self._integrator = REGISTRY[name]()
@@ -263,9 +257,9 @@ class World:
     @gravity_enabled.setter
     def gravity_enabled(self, value: bool) -> None:
         self._check_alive()
-        self._check_bool(value, "gravity_enabled")
+        value = _checks.boolean(value, "gravity_enabled")
         self._before_change()
-        self._gravity_enabled = bool(value)
+        self._gravity_enabled = value
         self._write_gravity()
 
     @property
@@ -280,48 +274,39 @@ class World:
 
     @property
     def delta(self) -> float | None:
-        return self._delta
+        return self._clock.delta
 
     @delta.setter
     def delta(self, value) -> None:
         self._check_alive()
-        self._delta = self._check_delta(value)
+        self._clock.delta = self._check_delta(value)
+
+    @property
+    def max_ticks_per_frame(self) -> int:
+        return self._clock.max_ticks_per_frame
+
+    @max_ticks_per_frame.setter
+    def max_ticks_per_frame(self, value: int) -> None:
+        self._clock.max_ticks_per_frame = _checks.count(value, "max_ticks_per_frame", 1)
+
+    @property
+    def check_every(self) -> int:
+        return self._monitor.check_every
+
+    @check_every.setter
+    def check_every(self, value: int) -> None:
+        self._monitor.check_every = _checks.count(value, "check_every", 0)
 
     def _write_gravity(self) -> None:
         self._state.gravity[None] = self._gravity.tolist() if self._gravity_enabled else [0.0] * self.dim
 
     def _before_change(self) -> None:
-        """Called before anything that changes the forces or the state outside a tick: synchronise
-        leapfrog's leading velocity with the positions and drop the acceleration cache."""
-        if self._lead != 0.0 and self._count:
-            self.stage_kernels.kick(self._count, -self._lead)
-        self._lead = 0.0
-        self._acc_valid = False
+        """Called before anything that changes the forces or the state outside a tick: the
+        integrator drops its caches (leapfrog synchronises its leading velocity with x first)."""
+        self._check_alive()
+        self._integrator.invalidate(self._stages, self.count)
 
     # -- particles ---------------------------------------------------------------------------------
-    def _particle_arrays(self, k: int, positions, velocities, masses, charges, name_prefix: str = ""):
-        """Checked (positions, velocities, inv_masses, charges) for k particles; None keeps current."""
-        dim = self.dim
-        x = _checks.real_array(positions, "positions", (k, dim))
-        v = None if velocities is None else _checks.real_array(velocities, "velocities", (k, dim))
-        inv_m = None
-        if masses is not None:
-            try:
-                m = np.broadcast_to(np.asarray(masses, dtype=np.float64), (k,))
-            except (TypeError, ValueError):
-                raise ValueError(f"masses must be a number or an array of shape ({k},)") from None
-            if np.any(np.isnan(m)) or np.any(m <= 0):
-                raise ValueError("masses must be > 0 (math.inf for a fixed particle), got "
-                                 f"{m[np.isnan(m) | (m <= 0)][0]}")
-            inv_m = np.where(np.isinf(m), 0.0, 1.0 / m)
-        q = None
-        if charges is not None:
-            if np.isscalar(charges):
-                q = np.full(k, _checks.scalar(charges, "charges"))
-            else:
-                q = _checks.real_array(charges, "charges", (k,))
-        return x, v, inv_m, q
-
     def add_particles(self, positions, velocities=None, masses=1.0, charges=0.0) -> np.ndarray:
         """Add particles; returns their ids (consecutive, from ``count``).
 
@@ -329,21 +314,10 @@ class World:
         > 0 kg, ``math.inf`` for a fixed particle (which must have zero velocity). charges: scalar or (k,).
         """
         self._check_alive()
-        pos = np.asarray(positions) if not isinstance(positions, np.ndarray) else positions
-        k = pos.shape[0] if pos.ndim == 2 else -1
-        if k < 0:
-            raise ValueError(f"positions must have shape (k, {self.dim}), got {pos.shape}")
-        x, v, inv_m, q = self._particle_arrays(k, positions, velocities, masses, charges)
-        if v is None:
-            v = np.zeros_like(x)
-        if self._count + k > self.capacity:
-            raise ValueError(f"cannot add {k} particles: {self._count} of capacity {self.capacity} are used")
-        self._check_fixed_at_rest(inv_m, v)
-        ids = np.arange(self._count, self._count + k, dtype=np.int64)
-        self._write(ids, x, v, inv_m, q)
-        self._count += k
-        self._energy_reference = None
-        self._energy_reference_due = True
+        rows = self._particles.check_new(positions, velocities, masses, charges)
+        self._before_change()
+        ids = self._particles.append(*rows)
+        self._monitor.forget_reference()
         return ids
 
     def respawn(self, ids, positions, velocities=None, masses=None, charges=None) -> None:
@@ -352,75 +326,52 @@ class World:
         velocities default to zero; masses/charges ``None`` keep the particles' current ones.
         """
         self._check_alive()
-        ids = _checks.ids(ids)
-        _checks.ids_in_world(ids, "ids", self._count)
-        x, v, inv_m, q = self._particle_arrays(len(ids), positions, velocities, masses, charges)
-        v = np.zeros_like(x) if v is None else v
-        inv_m = self._inv_mass[ids] if inv_m is None else inv_m
-        q = self._charge[ids] if q is None else q
-        self._check_fixed_at_rest(inv_m, v)
-        self._write(ids, x, v, inv_m, q)
-
-    @staticmethod
-    def _check_fixed_at_rest(inv_m, v) -> None:
-        moving = np.any(v != 0, axis=1) & (inv_m == 0)
-        if np.any(moving):
-            raise ValueError(f"velocities of fixed particles (mass inf) must be zero; row {np.argmax(moving)} is not")
-
-    def _write(self, ids, x, v, inv_m, q) -> None:
-        if len(ids) == 0:
-            return
-        self._before_change()
-        dt = self._np_real
-        self._state.write(ids.astype(np.int32), x.astype(dt), v.astype(dt), inv_m.astype(dt), q.astype(dt))
-        self._inv_mass[ids] = inv_m
-        self._charge[ids] = q
+        ids, *rows = self._particles.check_respawn(ids, positions, velocities, masses, charges)
+        if len(ids):
+            self._before_change()
+            self._particles.write(ids, *rows)
 
     def masses(self) -> np.ndarray:
         """Masses (count,) in kg, ``inf`` for fixed particles."""
-        w = self._inv_mass[:self._count]
-        with np.errstate(divide="ignore"):
-            return np.where(w > 0, 1.0 / w, np.inf)
+        return self._particles.masses()
 
     def charges(self) -> np.ndarray:
-        return self._charge[:self._count].copy()
+        return self._particles.charges()
 
     # -- force generators --------------------------------------------------------------------------
     def add(self, generator: ForceGenerator) -> ForceGenerator:
-        """Register a force generator (its ids must exist); returns it. The stage kernels are
-        specialised again for the new set of generators (compiled at the next tick)."""
+        """Register a force generator (its ids must exist); returns it. The stages are specialised
+        again for the new set of generators (compiled at the next tick)."""
         self._check_alive()
         if not isinstance(generator, ForceGenerator):
             raise TypeError(f"add() takes a force generator (Drag, Spring, ...), got {type(generator).__name__}")
-        generator._check_world(self)
+        generator.check_binding(self.count, self.dim)
         self._before_change()
-        generator._allocate(self)
+        generator.bind(Binding(self._state, lambda: self.count, self.positions, self._before_change))
         self._generators.append(generator)
-        self._kernels = None
-        self._energy_reference = None
-        self._energy_reference_due = True
+        self._stages = None
+        self._monitor.forget_reference()
         return generator
 
     # -- the clock ---------------------------------------------------------------------------------
     def tick(self, dt: float) -> None:
         """Advance the state by one step of ``dt`` seconds (> 0) with the current integrator."""
         self._check_alive()
-        dt = self._check_step(dt, "dt")
-        self._time += Fraction(dt)
-        self._tick(dt)
+        self._advance(1, _checks.step(dt, "dt"), add_time=True)
 
-    def _tick(self, dt: float) -> None:
-        n = self._count
-        if self._energy_reference_due and self.check_every:
-            self._take_energy_reference()  # before the tick: a blow-up in the first ticks counts
-        if n:
-            damp = self._damping ** dt  # v(t + dt) = v(t) * damping^dt: exact for v' = ln(damping) v
-            self._integrator.step(self, self.stage_kernels, n, dt, damp)
-        self._tick_time += Fraction(dt)
-        self.ticks += 1
-        self._last_dt = dt
-        if self.check_every and self.ticks % self.check_every == 0:
-            self.check_divergence()
+    def run(self, ticks: int, dt: float | None = None) -> int:
+        """Advance ``ticks`` ticks of ``dt`` s (default ``delta``); returns the ticks run.
+
+        Bitwise identical to ``ticks`` calls of ``tick(dt)`` (state, ``time``, ``tick_time``,
+        ``ticks``, divergence checks at the same tick indices), in as few kernel launches as the
+        world allows. The render positions are left as they are (``simulate`` interpolates them).
+        """
+        self._check_alive()
+        ticks = _checks.count(ticks, "ticks", 1)
+        if dt is None and self._clock.delta is None:
+            raise ValueError("dt must be given when the world has no delta (delta=None)")
+        self._advance(ticks, _checks.step(self._clock.delta if dt is None else dt, "dt"), add_time=True)
+        return ticks
 
     def simulate(self, frame_dt: float) -> int:
         """Advance the clock by one frame of ``frame_dt`` s; returns the number of ticks run.
@@ -431,31 +382,47 @@ class World:
         one tick of ``frame_dt``.
         """
         self._check_alive()
-        frame_dt = self._check_step(frame_dt, "frame_dt")
-        self._time += Fraction(frame_dt)
-        if self._delta is None:
-            self._tick(frame_dt)
-            self._tick_time = self._time
+        frame_dt = _checks.step(frame_dt, "frame_dt")
+        clock = self._clock
+        if clock.delta is None:
+            clock.add_time(frame_dt)
+            self._advance(1, frame_dt)
+            clock.catch_up()
             self._interpolate(0.0)
             return 1
-        delta = self._delta
-        threshold = delta * (1.0 - _CLOCK_SLACK)
-        ticks = 0
-        while float(self._time - self._tick_time) >= threshold and ticks < self.max_ticks_per_frame:
-            self._tick(delta)
-            ticks += 1
-        behind = float(self._time - self._tick_time)
-        if behind >= threshold:  # the cap was hit: drop whole ticks rather than spiral
-            dropped = math.floor(behind / delta + _CLOCK_SLACK)
-            self._time -= dropped * Fraction(delta)
-            self.dropped_time += dropped * delta
-            behind = float(self._time - self._tick_time)
-        self._interpolate(min(max(behind, 0.0), delta))
+        ticks = clock.ticks_due(frame_dt)
+        if ticks:
+            self._advance(ticks, clock.delta)
+        self._interpolate(clock.settle())
         return ticks
 
+    def _advance(self, ticks: int, dt: float, add_time: bool = False) -> None:
+        """Run ``ticks`` ticks of ``dt`` in batches that end at each divergence check (with
+        ``add_time``, each batch also adds its ticks to ``time``, as ``tick`` does)."""
+        monitor, clock, n = self._monitor, self._clock, self.count
+        damp = self._damping ** dt  # v(t + dt) = v(t) * damping^dt: exact for v' = ln(damping) v
+        while ticks:
+            if monitor.wants_reference():
+                self._take_energy_reference()  # before the tick: a blow-up in the first ticks counts
+            until = monitor.ticks_until_check(clock.ticks)
+            batch = ticks if until is None else min(ticks, until)
+            if add_time:
+                clock.add_time(dt, batch)
+            failure = None
+            if n:
+                ctx = StepContext(n, dt, damp, clock.ticks, self._solver)
+                failure = self._integrator.advance(self.stages, ctx, batch)
+            clock.ticked(dt, batch if failure is None else failure.ticks_done)
+            monitor.last_dt = dt
+            if failure is not None:
+                self._implicit_diverged()
+            ticks -= batch
+            if batch == until:
+                self.check_divergence()
+
     def _interpolate(self, remaining: float) -> None:
-        if self._count:
-            self._state.interpolate(self._count, remaining)
+        if self.count:
+            self._state.interpolate(self.count, remaining)
 
     # -- diagnostics -------------------------------------------------------------------------------
     def check_divergence(self) -> None:
@@ -466,10 +433,11 @@ class World:
     def check_finite(self) -> None:
         """Raise :class:`SimulationDiverged` if a position or velocity is not finite (one reduction
         on the device; only its result comes back)."""
-        if not self._count:
+        n = self.count
+        if not n:
             return
-        first = self.stage_kernels.first_non_finite(self._count)
-        if first < self._count:
+        first = self.stages.first_non_finite(n)
+        if first < n:
             raise SimulationDiverged(self.ticks, self.tick_time, int(first), self._likely_cause())
 
     @property
@@ -477,19 +445,11 @@ class World:
         """How far the energy may grow before :meth:`check_energy` calls it a blow-up: a particle's
         kinetic energy above ``energy_growth_limit * energy_reference`` raises. A real number > 1, or
         ``math.inf`` to switch the energy criterion off (default ``DEFAULT_ENERGY_GROWTH_LIMIT``)."""
-        return self._energy_growth_limit
+        return self._monitor.energy_growth_limit
 
     @energy_growth_limit.setter
     def energy_growth_limit(self, value: float) -> None:
-        self._energy_growth_limit = self._check_growth_limit(value)
-
-    @staticmethod
-    def _check_growth_limit(value) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-            raise TypeError(f"energy_growth_limit must be a real number, got {type(value).__name__}")
-        if math.isnan(value) or value <= 1:
-            raise ValueError(f"energy_growth_limit must be > 1 (math.inf disables it), got {value}")
-        return float(value)
+        self._monitor.energy_growth_limit = value
 
     @property
     def energy_reference(self) -> float | None:
@@ -498,106 +458,77 @@ class World:
         :meth:`energy`), taken at the start of the first tick after particles or generators were
         added or :meth:`reset_energy_reference` was called (``respawn`` keeps it); ``None`` until then
         (or while it is zero)."""
-        return self._energy_reference
+        return self._monitor.energy_reference
 
     def reset_energy_reference(self) -> None:
         """Take the energy reference again at the start of the next tick (e.g. after a scene's reset
         or after putting much energy in on purpose)."""
-        self._energy_reference = None
-        self._energy_reference_due = True
+        self._monitor.forget_reference()
 
     def check_energy(self) -> None:
         """Raise :class:`SimulationDiverged` if a particle's kinetic energy ``m |v|^2 / 2`` exceeds
-        ``energy_growth_limit * energy_reference``.
+        ``energy_growth_limit * energy_reference`` (see :mod:`taichi_quantum.diagnostics`).
 
         Cheap: one reduction kernel returns the lowest offending id (the state stays on the device);
         the reference itself is taken once, with :meth:`energy`, after a change of particles or
-        generators. One particle's kinetic energy is compared with the whole world's energy scale, so
-        energy moving between particles, potential turning into kinetic, drag and damping never
-        trigger it; an unstable step (energy growing by a constant factor every tick) does, long
-        before the state overflows to inf. The fixed-order (``atomic_min``) result is deterministic.
-        Energy put in from outside on purpose can pass the bound: a particle in free fall without
-        drag gains ``(t / t_ref)^2`` times its energy at the reference time, so after about 1000
-        times that time it trips the default limit; call :meth:`reset_energy_reference` after such
-        input, or raise the limit.
+        generators. The fixed-order (``atomic_min``) result is deterministic.
         """
-        n = self._count
-        if not n or math.isinf(self._energy_growth_limit):
+        n, monitor = self.count, self._monitor
+        if not n or not monitor.energy_check_on:
             return
-        if self._energy_reference is None:
+        if monitor.energy_reference is None:
             self._take_energy_reference()
             return
-        bound = self._energy_growth_limit * self._energy_reference
-        first = self._state.first_above_kinetic(n, bound)
+        first = self._state.first_above_kinetic(n, monitor.energy_bound())
         if first < n:
-            w = float(self._inv_mass[first])
+            w = float(self._particles.inv_mass[first])
             v = self._state.read_rows(n, self._state.v)[first]
             detail = (f"has kinetic energy {0.5 * float(v @ v) / w:.3g} J, above energy_growth_limit "
-                      f"{self._energy_growth_limit:.3g} x the reference energy {self._energy_reference:.3g} J")
+                      f"{monitor.energy_growth_limit:.3g} x the reference energy {monitor.energy_reference:.3g} J")
             raise SimulationDiverged(self.ticks, self.tick_time, int(first), self._likely_cause(), "energy", detail)
 
     def _take_energy_reference(self) -> None:
         """Set ``energy_reference`` to the current energy scale (None while it is zero)."""
-        self._energy_reference_due = False
-        n = self._count
-        if not n or math.isinf(self._energy_growth_limit):
+        n, monitor = self.count, self._monitor
+        if not n or not monitor.energy_check_on:
+            monitor.set_reference(None)
             return
         self.energy()
-        scale = math.fsum(self._state.e_kin.to_numpy()[:n].tolist() +
-                          np.abs(self._state.e_pot.to_numpy()[:n]).tolist())
-        self._energy_reference = scale if math.isfinite(scale) and scale > 0 else None
+        monitor.set_reference(math.fsum(self._state.e_kin.to_numpy()[:n].tolist() +
+                                        np.abs(self._state.e_pot.to_numpy()[:n]).tolist()))
 
     def _likely_cause(self) -> str:
-        """Compare the stiffest spring's k dt^2 / m with the integrator's linear-stability bound."""
-        from .forces import FixedSpring, Spring
-        from .stability import STABILITY_LIMIT
+        return likely_cause(self._generators, self._particles.inv_mass, type(self._integrator),
+                            self._monitor.last_dt)
 
-        dt = self._last_dt
-        worst = 0.0
-        for gen in self._generators:
-            if isinstance(gen, (Spring, FixedSpring)) and len(gen.stiffness):
-                ids = gen.pairs.reshape(-1) if isinstance(gen, Spring) else gen.ids
-                w = self._inv_mass[ids].max()
-                # a particle between springs feels up to twice the stiffness (chain bound w <= 2 sqrt(k/m))
-                worst = max(worst, 4.0 * gen.stiffness.max() * w)
-        limit = STABILITY_LIMIT[self.integrator]
-        if worst and dt:
-            z = math.sqrt(worst) * dt
-            return (f"stiffness: highest spring frequency times dt is z = {z:.3g}, the {self.integrator} "
-                    f"integrator is stable for z <= {limit:.3g}" + ("" if z > limit else " (so look elsewhere: "
-                    "large velocities, very large dt or coincident charges)"))
-        from .forces import Drag
-        for gen in self._generators:
-            if isinstance(gen, Drag) and len(gen.ids) and dt:
-                # linear drag v' = -(k1/m) v: explicit steps overshoot (and grow) once k1 dt / m > 2
-                c = float((gen.k1 * self._inv_mass[gen.ids]).max()) * dt
-                if c > 2 and self.integrator != "implicit_euler":
-                    return (f"drag: k1 dt / m = {c:.3g}, explicit integrators need it below about 2 "
-                            "(smaller delta, weaker drag or heavier particles)")
-        return "a step too large for the forces (try a smaller delta, more damping or a stabler integrator)"
+    def _implicit_diverged(self) -> None:
+        """An implicit tick met a non-finite system: report the fastest particle."""
+        speed = np.nan_to_num(np.linalg.norm(self._state.read_rows(self.count, self._state.v), axis=1), nan=np.inf)
+        raise SimulationDiverged(self.ticks, self.tick_time, int(np.argmax(speed)),
+                                 "the state had already blown up (its forces overflow); the tick was not applied",
+                                 "non_finite", "makes the implicit step's linear system non-finite")
 
+    # -- reading the state -------------------------------------------------------------------------
     def positions(self) -> np.ndarray:
         """Positions (count, dim), m."""
         self._check_alive()
-        return self._state.read_rows(self._count, self._state.x)
+        return self._state.read_rows(self.count, self._state.x)
 
     def velocities(self) -> np.ndarray:
         """Velocities (count, dim), m/s, at the same time as ``positions()`` (leapfrog's staggered
         velocity is synchronised: ``v - lead * a``)."""
         self._check_alive()
-        v = self._state.read_rows(self._count, self._state.v)
-        if self._lead:
-            v -= self._lead * self._state.read_rows(self._count, self._state.a)
+        v = self._state.read_rows(self.count, self._state.v)
+        lead = self._integrator.lead
+        if lead:
+            v -= lead * self._state.read_rows(self.count, self._state.a)
         return v
 
     def render_positions(self) -> np.ndarray:
         """Interpolated positions (count, dim) written by the last ``simulate`` (float32 field
         ``render_field`` holds them for drawing without a copy)."""
         self._check_alive()
-        out = np.empty((self._count, self.dim), dtype=np.float32)
-        if self._count:
-            self._state.read_render(self._count, out)
-        return out
+        return self._state.read_render_rows(self.count)
 
     @property
     def render_field(self):
@@ -608,15 +539,15 @@ class World:
         """Energies (J): ``kinetic``, ``potential`` (springs, softened magnetism, gravity when
         enabled, relative to the origin) and ``total``; summed on the host in a fixed order."""
         self._check_alive()
-        n = self._count
+        n = self.count
         if not n:
             return {"kinetic": 0.0, "potential": 0.0, "total": 0.0}
-        self.stage_kernels.energy(n, self._lead)
+        self.stages.energy(n, self._integrator.lead)
         kinetic = math.fsum(self._state.e_kin.to_numpy()[:n].tolist())
         potential = math.fsum(self._state.e_pot.to_numpy()[:n].tolist())
         return {"kinetic": kinetic, "potential": potential, "total": kinetic + potential}
 
     def momentum(self) -> np.ndarray:
         """Total momentum (dim,) of the movable particles, kg m/s."""
-        movable = self._inv_mass[:self._count] > 0
+        movable = self._particles.inv_mass[:self.count] > 0
         return (self.velocities()[movable] * self.masses()[movable, None]).sum(axis=0)

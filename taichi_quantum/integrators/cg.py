@@ -8,7 +8,7 @@ Baraff & Witkin ("Large steps in cloth simulation", 1998), ``F(x1) ~ F0 + K (x1 
 
 * Springs and fixed springs are implicit: ``K`` is their Jacobian, with the geometric term clamped
   for compressed springs so that ``M - h^2 K`` is symmetric positive definite (see
-  ``forces._SpringLaw.spring_jacobian``). It is never assembled: the CG matrix-vector product gathers
+  ``forces.springs.SpringLaw.spring_jacobian``). It is never assembled: the CG matrix-vector product gathers
   ``K p`` per particle over its springs (``jacobian_apply``), recomputing each spring's 2x2/3x3 block
   from the positions.
 * Drag, magnetism and gravity are explicit (in ``F0`` only; without springs the step is
@@ -47,33 +47,15 @@ are allocated on the first implicit tick and freed by ``World.close()``.
 import math
 import warnings
 
-import numpy as np
 import taichi as ti
 
-from . import _checks
-from .integrators import Integrator
+from .. import _checks
+from ..errors import ConvergenceWarning, SolverNotConverged
 
 #: Particles per block of the deterministic dot-product reduction.
 BLOCK = 64
 
 ON_FAILURE = ("warn", "raise")
-
-
-class ConvergenceWarning(RuntimeWarning):
-    """Warned after an implicit tick whose CG solve did not reach the tolerance (the tick used the
-    last iterate)."""
-
-
-class SolverNotConverged(RuntimeError):
-    """Raised (``on_failure="raise"``) when an implicit tick's CG solve did not reach the tolerance;
-    the tick is not applied (state and tick clock unchanged). Attributes: ``iterations``,
-    ``residual`` (relative, may be NaN for a non-finite state)."""
-
-    def __init__(self, iterations: int, residual: float, tolerance: float):
-        self.iterations, self.residual = iterations, residual
-        super().__init__(f"implicit_euler: CG did not converge: relative residual {residual:.3g} after "
-                         f"{iterations} iterations (tolerance {tolerance:.3g}); raise max_iterations, "
-                         "loosen tolerance or shorten the tick")
 
 
 class ImplicitSolver:
@@ -118,11 +100,7 @@ class ImplicitSolver:
 
     @max_iterations.setter
     def max_iterations(self, value: int) -> None:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise TypeError(f"max_iterations must be an int, got {type(value).__name__}")
-        if value < 1:
-            raise ValueError(f"max_iterations must be >= 1, got {value}")
-        self._max_iterations = value
+        self._max_iterations = _checks.count(value, "max_iterations", 1)
 
     @property
     def on_failure(self) -> str:
@@ -133,6 +111,35 @@ class ImplicitSolver:
         if value not in ON_FAILURE:
             raise ValueError(f"on_failure must be one of {ON_FAILURE}, got {value!r}")
         self._on_failure = value
+
+    # -- snapshots ---------------------------------------------------------------------------------
+    #: The settings, then the last-tick statistics (restored too, so a restored world reads the
+    #: same numbers before its next tick).
+    SETTINGS = ("tolerance", "max_iterations", "on_failure")
+    STATISTICS = ("iterations", "residual", "converged", "failures")
+
+    def checkpoint(self) -> dict:
+        return {name: getattr(self, name) for name in self.SETTINGS + self.STATISTICS}
+
+    @classmethod
+    def check_checkpoint(cls, saved: dict) -> None:
+        """Raise ValueError/TypeError unless ``saved`` could have come from :meth:`checkpoint` (the
+        settings are checked by a throw-away solver's own setters, which allocate nothing)."""
+        unknown = sorted(set(saved) - set(cls.SETTINGS + cls.STATISTICS))
+        if unknown:
+            raise ValueError(f"unknown integrator settings {unknown} (this version has "
+                             f"{sorted(cls.SETTINGS + cls.STATISTICS)})")
+        cls(**{k: v for k, v in saved.items() if k in cls.SETTINGS})
+        kinds = {"iterations": (int,), "residual": (int, float), "converged": (bool,), "failures": (int,)}
+        for name, allowed in kinds.items():
+            value = saved.get(name, allowed[0]())
+            if isinstance(value, bool) != (allowed == (bool,)) or not isinstance(value, allowed):
+                raise TypeError(f"solver statistic {name!r} must be a {allowed[-1].__name__}, got {value!r}")
+
+    def restore(self, saved: dict) -> None:
+        """Restore what :meth:`checkpoint` gave (checked by :meth:`check_checkpoint`)."""
+        for name, value in saved.items():
+            setattr(self, name, float(value) if name == "residual" else value)
 
     # -- lifetime ----------------------------------------------------------------------------------
     def destroy(self) -> None:
@@ -156,18 +163,21 @@ class ImplicitSolver:
         self._tree = fb.finalize()
         self._fields = f
 
-    def _kernels_of(self, world, k):
+    def _kernels_of(self, stages):
         if self._fields is None:
-            self._allocate(world._state)
-        if self._kernels_for is not k:
-            self._kernels = _CGKernels(world._state, tuple(world._generators), self._fields)
-            self._kernels_for = k
+            self._allocate(stages.state)
+        if self._kernels_for is not stages:
+            self._kernels = _CGKernels(stages.state, stages.generators, self._fields)
+            self._kernels_for = stages
         return self._kernels
 
     # -- one tick ----------------------------------------------------------------------------------
-    def step(self, world, k, n: int, dt: float, damp: float) -> None:
-        """Solve the tick's system by CG and apply it (see the module docstring)."""
-        kern = self._kernels_of(world, k)
+    def solve(self, stages, ctx, tick: int) -> bool:
+        """Solve tick number ``tick``'s system by CG and apply it (see the module docstring).
+        Returns False, without applying anything, when the system is not finite (the state had
+        already blown up: the caller reports the divergence)."""
+        kern = self._kernels_of(stages)
+        n, dt = ctx.n, ctx.dt
         b_norm = kern.setup(n, dt)
         iterations, residual = 0, 0.0
         if not math.isfinite(b_norm):
@@ -179,32 +189,22 @@ class ImplicitSolver:
                 iterations += 1
                 if not math.isfinite(residual):
                     break
-        if not math.isfinite(residual):
-            # The system itself is not finite (the forces overflowed): applying the last iterate
-            # would freeze an absurd state, so this is a divergence, not a slow solve.
-            self._diverged(world, n, iterations, residual)
         converged = residual <= self._tolerance
         self.iterations, self.residual, self.converged = iterations, residual, converged
         if not converged:
             self.failures += 1
-            if self._on_failure == "raise":
-                raise SolverNotConverged(iterations, residual, self._tolerance)
-        kern.apply(n, dt, damp)
+        if not math.isfinite(residual):
+            # The system itself is not finite (the forces overflowed): applying the last iterate
+            # would freeze an absurd state, so this is a divergence, not a slow solve.
+            return False
+        if not converged and self._on_failure == "raise":
+            raise SolverNotConverged(iterations, residual, self._tolerance)
+        kern.apply(n, dt, ctx.damp)
         if not converged:
             warnings.warn(f"implicit_euler: CG stopped at relative residual {residual:.3g} after {iterations} "
-                          f"iterations (tolerance {self._tolerance:.3g}) at tick {world.ticks}; the tick "
+                          f"iterations (tolerance {self._tolerance:.3g}) at tick {tick}; the tick "
                           "used the last iterate", ConvergenceWarning, stacklevel=5)
-
-
-    def _diverged(self, world, n: int, iterations: int, residual: float) -> None:
-        from .world import SimulationDiverged  # world imports this module
-
-        self.iterations, self.residual, self.converged = iterations, residual, False
-        self.failures += 1
-        speed = np.nan_to_num(np.linalg.norm(world._state.read_rows(n, world._state.v), axis=1), nan=np.inf)
-        raise SimulationDiverged(world.ticks, world.tick_time, int(np.argmax(speed)),
-                                 "the state had already blown up (its forces overflow); the tick was not applied",
-                                 "non_finite", "makes the implicit step's linear system non-finite")
+        return True
 
 
 class _SolverFields:
@@ -329,12 +329,3 @@ class _CGKernels:
                     v[0, i] = damp * v1
 
         self.setup, self.iterate, self.apply = setup, iterate, apply
-
-
-class ImplicitEuler(Integrator):
-    """Linearised backward Euler (Baraff-Witkin) with springs implicit, solved matrix-free by CG;
-    settings and statistics in ``World.solver`` (see :mod:`taichi_quantum.implicit`)."""
-    name, order, force_evals = "implicit_euler", 1, 1
-
-    def step(self, world, k, n, dt, damp):
-        world.solver.step(world, k, n, dt, damp)

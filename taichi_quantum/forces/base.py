@@ -1,0 +1,198 @@
+"""What every force generator shares: declared parameters, the binding to a world, its fields.
+
+A generator is made from NumPy data (``Drag(ids, k1, k2)`` ...), checked at once, and bound to a
+world by ``World.add``, which checks the ids against the world and allocates the generator's
+registry in its own Taichi fields (one SNode tree). Each generator provides ``ti.func``s that the
+integrators' stage kernels call:
+
+* ``force(i, xi, vi, s)``: the total force this generator puts on particle ``i`` whose position and
+  velocity (stage row ``s``) are ``xi`` and ``vi``; other particles are read from row ``s``.
+  Forces are *gathered* per particle (springs through a CSR adjacency, magnetism over all members),
+  never scattered with float atomics, so sums run in a fixed order and results are bitwise
+  reproducible on any thread count.
+* ``potential(i)``: particle ``i``'s share of the generator's potential energy at row 0 (a pair
+  energy is split half to each end).
+* springs only: ``jacobian_apply(i, dx, s)`` and ``jacobian_diagonal(i, s)``, the (clamped) force
+  Jacobian applied to a displacement field and its diagonal block, gathered the same way; the
+  ``implicit_euler`` integrator uses them matrix-free.
+
+Parameters a user changes at run time are :class:`Parameter` descriptors: declared once, each gives
+the copy-out getter and the check-then-write setter, and lives in a field, so setting it never
+recompiles a kernel.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import taichi as ti
+
+from .. import _checks
+from ..state import ParticleState, padded_length
+
+
+def incidence(owners: np.ndarray, capacity: int) -> tuple[np.ndarray, np.ndarray]:
+    """CSR of entries grouped by owning particle: ``offsets`` (capacity + 1) and entry ``order``.
+
+    A stable sort keeps each particle's entries in registration order, so the gather order (and the
+    floating-point sum) is fixed.
+    """
+    order = np.argsort(owners, kind="stable")
+    counts = np.bincount(owners, minlength=capacity)
+    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int32), order.astype(np.int32)
+
+
+def padded(arr: np.ndarray, dtype) -> np.ndarray:
+    """``arr`` padded with zeros to the field length ``padded_length(len(arr))`` used for every
+    registry field (never empty, and aligned for the Vulkan backend; see ``state.SLOT_ALIGN``)."""
+    arr = np.asarray(arr, dtype=dtype)
+    out = np.zeros((padded_length(arr.shape[0]),) + arr.shape[1:], dtype=dtype)
+    out[:arr.shape[0]] = arr
+    return out
+
+
+def per_item(low: float = 0.0):
+    """Parameter check: a scalar broadcast to, or one value per, registry entry; each >= ``low``."""
+    return lambda gen, value, name: _checks.per_item(value, name, gen.size, low)
+
+
+def real(low: float | None = None):
+    """Parameter check: one finite real number (>= ``low`` if given)."""
+    return lambda gen, value, name: _checks.scalar(value, name, low)
+
+
+def same_shape(gen, value, name):
+    """Parameter check: a finite array of the shape the parameter already has."""
+    return _checks.real_array(value, name, getattr(gen, "_" + name).shape)
+
+
+class Parameter:
+    """A generator parameter, declared once on the class.
+
+    ``gen.name`` returns a copy of the value (NumPy arrays are copied, so callers cannot change a
+    registry behind the world's back); ``gen.name = value`` runs ``check(gen, value, name)`` (which
+    raises ``TypeError``/``ValueError`` before anything changes), then stores it and, once the
+    generator is bound, rewrites its fields with the method ``write`` (default: the whole registry).
+    """
+
+    def __init__(self, check: Callable, write: str | None = None, doc: str = ""):
+        self.check, self.write, self.__doc__ = check, write, doc
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.name, self.slot = name, "_" + name
+
+    def __get__(self, gen, owner=None):
+        if gen is None:
+            return self
+        value = getattr(gen, self.slot)
+        return value.copy() if isinstance(value, np.ndarray) else value
+
+    def __set__(self, gen, value) -> None:
+        gen._set(self.slot, self.check(gen, value, self.name), self.write)
+
+
+@dataclass(frozen=True)
+class Binding:
+    """What a generator sees of the world it joined: the particle fields, the particle count, the
+    positions (for defaults taken at add time) and the hook to call before its forces change (it
+    checks that the world is alive and drops the integrators' caches)."""
+
+    state: ParticleState
+    count: Callable[[], int]
+    positions: Callable[[], np.ndarray]
+    before_change: Callable[[], None]
+
+
+class ForceGenerator:
+    """Base of all generators: binding to one world, field allocation, run-time parameter writes."""
+
+    #: True when the force on a particle reads other particles' positions (springs, magnetism):
+    #: such forces need all positions of a stage to be final before anyone moves.
+    coupled = False
+
+    #: The constructor's parameters as the snapshot stores them: (name, kind), kind ``"ids"``
+    #: (an int64 array), ``"array"`` (float64) or ``"scalar"`` (a float).
+    snapshot_fields: tuple = ()
+
+    def __init__(self):
+        self._binding: Binding | None = None
+        self._tree = None
+
+    @property
+    def size(self) -> int:
+        """Number of registry entries (particles, springs): the length of per-entry parameters."""
+        return len(self._ids)
+
+    @property
+    def ids(self) -> np.ndarray:
+        """Particle ids this generator acts on (a copy)."""
+        return self._ids.copy()
+
+    # -- binding (called by World.add) ---------------------------------------------------------
+    def check_binding(self, count: int, dim: int) -> None:
+        """Raise if this generator cannot join a world of ``count`` particles in ``dim``
+        dimensions; changes nothing."""
+        if self._binding is not None:
+            raise ValueError(f"this {type(self).__name__} is already added to a world")
+        _checks.ids_in_world(self._ids, f"{type(self).__name__} ids", count)
+
+    def bind(self, binding: Binding) -> None:
+        """Create and fill this generator's fields (only after ``check_binding`` passed)."""
+        self._binding = binding
+        self._state = state = binding.state
+        self._real = state.real
+        self._np_real = np.float64 if self._real == ti.f64 else np.float32
+        fb = ti.FieldsBuilder()
+        self._declare(fb, state.slots, state.dim)
+        self._tree = fb.finalize()
+        self._upload()
+
+    def destroy(self) -> None:
+        """Free the fields (``World.close`` calls this)."""
+        if self._tree is not None:
+            self._tree.destroy()
+            self._tree = None
+
+    def _declare(self, fb, capacity: int, dim: int) -> None:
+        raise NotImplementedError
+
+    def _upload(self) -> None:
+        raise NotImplementedError
+
+    def _set(self, slot: str, value, write: str | None = None) -> None:
+        """Store a checked parameter: before binding only the NumPy copy changes; after, the world
+        is told first (Verlet/leapfrog caches depend on the forces) and the fields are rewritten."""
+        if self._binding is not None:
+            self._binding.before_change()
+        setattr(self, slot, value)
+        if self._binding is not None:
+            getattr(self, write or "_upload")()
+
+    def _per_particle(self, values: np.ndarray) -> np.ndarray:
+        """A slot-long array holding ``values`` at this generator's ids, zero elsewhere."""
+        full = np.zeros(self._state.slots, dtype=self._np_real)
+        full[self._ids] = values
+        return full
+
+    def checkpoint(self) -> dict:
+        """The constructor's arguments, as the snapshot stores them (see ``snapshot_fields``)."""
+        return {name: np.asarray(getattr(self, name), dtype=np.int64 if kind == "ids" else np.float64)
+                for name, kind in self.snapshot_fields}
+
+    def entries(self) -> int:
+        """How many force terms one evaluation gathers (the work of a tick, for ``Stages.serial``)."""
+        return self.size
+
+    # -- what the divergence monitor asks -----------------------------------------------------
+    def max_frequency_squared(self, inv_mass: np.ndarray) -> float:
+        """An upper bound of omega^2 (1/s^2) this generator's stiffness gives a particle (0: none)."""
+        return 0.0
+
+    def max_damping_rate(self, inv_mass: np.ndarray) -> float:
+        """The largest linear drag rate k1/m (1/s) it puts on a particle (0: none)."""
+        return 0.0
+
+    @ti.func
+    def potential(self, i):
+        return ti.cast(0.0, self._real)

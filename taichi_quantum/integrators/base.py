@@ -1,0 +1,154 @@
+"""What every integrator is: its theory (order, cost, linear stability) and its tick kernels.
+
+An integrator is one class in one file. It declares
+
+* ``name`` (the key in ``tq.INTEGRATORS``), ``order`` (global convergence order; ``drag_order()``
+  with velocity-dependent forces), ``force_evals``
+  (force evaluations per tick), ``implicit``, ``symplectic`` and ``stability_limit`` (the largest
+  ``z = w h`` with no growth on ``x'' = -w^2 x``; 0 = grows for every z, inf = never grows);
+* ``amplification(z)``: the spectral radius of one tick's 2x2 matrix on ``(x, v/w)`` for the
+  oscillator (see ``theory``); Runge-Kutta-like schemes also give ``stability_function(w)``,
+  their scalar ``R(lambda h)`` on ``y' = lambda y``;
+* ``body(st, n, dt, damp)``: one tick as a short list of the shared stages of ``st``
+  (:class:`~taichi_quantum.integrators.stages.Stages`), ending with ``v *= damp``.
+
+The base class turns the body into kernels: in a serial world one kernel runs any number of ticks
+in an in-kernel loop (one launch for a whole ``run``); otherwise each launch runs ``UNROLL`` ticks'
+stages as consecutive top-level parallel loops. The same compiled body runs whether a tick comes
+alone or in a batch, so ``run(k)`` and ``k`` calls of ``tick`` give the same bits. Integrators that
+keep a cache (Verlet's acceleration, leapfrog's velocity lead) own it: the world only tells them
+when the forces or the state change (``invalidate``).
+"""
+
+from dataclasses import dataclass
+
+import taichi as ti
+
+from .stages import Stages
+
+#: Ticks one launch of a parallel world's tick kernel holds.
+UNROLL = 1
+
+
+@dataclass(frozen=True)
+class StepContext:
+    """What a batch of ticks needs, built once per batch: the particle count ``n``, the tick ``dt``
+    (s), the damping factor ``damp = damping ** dt`` applied to v after each tick, the ticks run
+    before the batch, and the world's implicit solver (settings and statistics; only ``implicit_euler`` uses it)."""
+
+    n: int
+    dt: float
+    damp: float
+    tick: int = 0  #: ticks run before this batch
+    solver: object = None
+
+
+@dataclass(frozen=True)
+class StepFailure:
+    """Returned by ``advance`` when a tick could not be applied because its system was not finite:
+    ``ticks_done`` ticks of the batch ran before it."""
+
+    ticks_done: int
+
+
+@ti.data_oriented
+class Integrator:
+    """Base of the integrators (see the module docstring)."""
+
+    name = ""
+    order = 0
+    force_evals = 0
+    implicit = False
+    symplectic = False
+    stability_limit = 0.0
+    #: Global order when a force depends on the velocity (drag), if lower than ``order``.
+    velocity_order = None
+
+    @classmethod
+    def drag_order(cls) -> int:
+        """The global convergence order with velocity-dependent forces."""
+        return cls.order if cls.velocity_order is None else cls.velocity_order
+
+    @property
+    def lead(self) -> float:
+        """How far (s) the stored velocity leads the positions (leapfrog; 0 for the others)."""
+        return 0.0
+
+    @classmethod
+    def amplification(cls, z: float) -> float:
+        """Per-step amplification factor |lambda| on ``x'' = -w^2 x`` at ``z = w h``."""
+        return abs(cls.stability_function(1j * z))
+
+    @classmethod
+    def stability_function(cls, w: complex) -> complex:
+        """R(w): one step multiplies y by R(lambda h) on ``y' = lambda y`` (Runge-Kutta-like schemes)."""
+        raise NotImplementedError(f"{cls.name} has no scalar stability function")
+
+    @classmethod
+    def has_stability_function(cls) -> bool:
+        return cls.stability_function.__func__ is not Integrator.stability_function.__func__
+
+    # -- ticks ---------------------------------------------------------------------------------
+    @ti.func
+    def body(self, st: ti.template(), n, dt, damp):
+        """One tick (subclasses)."""
+        pass
+
+    @ti.kernel
+    def _run_serial(self, st: ti.template(), n: ti.i32, dt: float, damp: float, ticks: ti.i32):
+        ti.loop_config(serialize=True)
+        for _ in range(ticks):
+            self.body(st, n, dt, damp)
+
+    @ti.kernel
+    def _run_unrolled(self, st: ti.template(), n: ti.i32, dt: float, damp: float, ticks: ti.template()):
+        for _ in ti.static(range(ticks)):
+            self.body(st, n, dt, damp)
+
+    def prepare(self, st: Stages, ctx: StepContext) -> None:
+        """Called before a batch of ticks (fill a cache, put a velocity lead in)."""
+
+    def advance(self, st: Stages, ctx: StepContext, ticks: int) -> StepFailure | None:
+        """Run ``ticks`` ticks of ``ctx.dt``; ``None`` when all ran."""
+        self.prepare(st, ctx)
+        if st.serial:
+            self._run_serial(st, ctx.n, ctx.dt, ctx.damp, ticks)
+        else:
+            for _ in range(ticks // UNROLL):
+                self._run_unrolled(st, ctx.n, ctx.dt, ctx.damp, UNROLL)
+            for _ in range(ticks % UNROLL):
+                self._run_unrolled(st, ctx.n, ctx.dt, ctx.damp, 1)
+        return None
+
+    def invalidate(self, st: Stages | None, n: int) -> None:
+        """The forces or the state are about to change outside a tick: drop what depends on them."""
+
+    def checkpoint(self) -> dict:
+        """The caches, as the snapshot stores them."""
+        return {"acc_valid": False, "lead": 0.0}
+
+    def restore(self, acc_valid: bool, lead: float) -> None:
+        """Restore what :meth:`checkpoint` gave."""
+
+
+class CachedAcceleration(Integrator):
+    """An integrator that reuses the last tick's acceleration ``a[0] = A(x, v)`` (one force
+    evaluation saved per tick); it is filled before the first tick after a change."""
+
+    def __init__(self):
+        self.acc_valid = False
+
+    def prepare(self, st, ctx):
+        if not self.acc_valid:
+            st.fill_accelerations(ctx.n)
+            self.acc_valid = True
+
+    def invalidate(self, st, n):
+        self.acc_valid = False
+
+    def checkpoint(self):
+        return {"acc_valid": self.acc_valid, "lead": 0.0}
+
+    def restore(self, acc_valid, lead):
+        self.acc_valid = acc_valid
+

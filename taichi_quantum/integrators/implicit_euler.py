@@ -1,0 +1,22 @@
+"""Implicit (linearised backward) Euler, springs implicit (the solve is in ``cg``)."""
+from .base import Integrator, StepFailure
+
+
+class ImplicitEuler(Integrator):
+    """Linearised backward Euler (Baraff-Witkin) with springs implicit, solved matrix-free by CG;
+    settings and statistics in ``World.solver`` (see :mod:`taichi_quantum.integrators.cg`).
+
+    R(w) = 1 / (1 - w): |lambda| = 1/sqrt(1 + z^2) < 1, stable (and damping) for every step.
+    Each tick's convergence test runs on the host, so ticks are launched one by one."""
+
+    name, order, force_evals, implicit, stability_limit = "implicit_euler", 1, 1, True, float("inf")
+
+    @classmethod
+    def stability_function(cls, w):
+        return 1 / (1 - w)
+
+    def advance(self, st, ctx, ticks):
+        for done in range(ticks):
+            if not ctx.solver.solve(st, ctx, ctx.tick + done + 1):
+                return StepFailure(done)
+        return None

@@ -1,0 +1,54 @@
+"""Leapfrog with staggered velocities."""
+import taichi as ti
+
+from . import theory
+from .base import CachedAcceleration
+
+
+@ti.data_oriented
+class Leapfrog(CachedAcceleration):
+    """Drift-kick leapfrog whose stored velocity leads the positions by ``lead`` (h/2 after a
+    tick): a tick drifts ``x += h v`` and kicks a full ``v += h A(x, v - h/2 a_old... )`` at the new
+    positions (drag sees the velocity extrapolated to x's time, as in Verlet). Before the first tick
+    after a change (or of another length) the lead is brought to h/2 by a half kick; ``velocities()``
+    and the energy take it out again (``v - lead * a``), and so does a change of the forces."""
+
+    name, order, force_evals, symplectic, stability_limit = "leapfrog", 2, 1, True, 2.0
+
+    def __init__(self):
+        super().__init__()
+        self._lead = 0.0
+
+    @property
+    def lead(self) -> float:
+        return self._lead
+
+    @classmethod
+    def amplification(cls, z):
+        return theory.spectral_radius(theory.sequence([("drift", 1.0), ("kick", 1.0)], z))
+
+    def prepare(self, st, ctx):
+        super().prepare(st, ctx)
+        if self._lead != ctx.dt / 2:
+            st.kick(ctx.n, ctx.dt / 2 - self._lead)
+            self._lead = ctx.dt / 2
+
+    def invalidate(self, st, n):
+        if self._lead != 0.0 and n:
+            st.kick(n, -self._lead)
+        self._lead = 0.0
+        super().invalidate(st, n)
+
+    def checkpoint(self):
+        return {"acc_valid": self.acc_valid, "lead": self._lead}
+
+    def restore(self, acc_valid, lead):
+        self.acc_valid, self._lead = acc_valid, lead
+
+    @ti.func
+    def body(self, st: ti.template(), n, dt, damp):
+        if ti.static(st.fused):
+            st.drift_accel_kick(n, dt, 0.0, dt, dt / 2, damp)
+        else:
+            st.drift(n, dt, 0.0)
+            st.accel_kick(n, dt, dt / 2, damp)

@@ -1,0 +1,27 @@
+"""Velocity Verlet."""
+import taichi as ti
+
+from . import theory
+from .base import CachedAcceleration
+
+
+@ti.data_oriented
+class VelocityVerlet(CachedAcceleration):
+    """Kick-drift-kick: ``v += h/2 a; x += h v; a = A(x, v + h/2 a_old); v += h/2 a``. The
+    acceleration is reused by the next tick; velocity-dependent forces (drag) see the half-step
+    velocity extrapolated to the end of the step with the old acceleration, so the scheme stays
+    second order under drag."""
+
+    name, order, force_evals, symplectic, stability_limit = "verlet", 2, 1, True, 2.0
+
+    @classmethod
+    def amplification(cls, z):
+        return theory.spectral_radius(theory.sequence([("kick", 0.5), ("drift", 1.0), ("kick", 0.5)], z))
+
+    @ti.func
+    def body(self, st: ti.template(), n, dt, damp):
+        if ti.static(st.fused):
+            st.drift_accel_kick(n, dt, dt / 2, dt / 2, dt / 2, damp)
+        else:
+            st.drift(n, dt, dt / 2)
+            st.accel_kick(n, dt / 2, dt / 2, damp)
