@@ -1,0 +1,119 @@
+"""``World.run(ticks, dt)``: many ticks per launch, bitwise the same as a loop of ``tick(dt)``
+(state, clock, divergence checks at the same tick), and refused bad arguments leave the world as it
+was. Serial worlds run a batch in one launch; parallel worlds (more work than ``SERIAL_WORK``) one
+launch per tick; both are checked, in f64 and f32."""
+import math
+
+import numpy as np
+import pytest
+
+import taichi_quantum as tq
+from taichi_quantum.integrators import SERIAL_WORK
+
+from helpers import random_world
+
+
+@pytest.fixture(scope="module", params=["f64", "f32"])
+def precision(request):
+    tq.init(arch="cpu", precision=request.param)
+    yield request.param
+    tq.init(arch="cpu", precision="f64")
+
+
+def _fingerprint(world) -> tuple:
+    return (world.positions().tobytes(), world.velocities().tobytes(), world.time, world.tick_time,
+            world.ticks, world.energy()["total"])
+
+
+def _big_world(make_world, integrator: str):
+    """Enough all-pairs work that the world runs its loops in parallel (one launch per tick)."""
+    n = 160
+    rng = np.random.default_rng(4)
+    world = make_world(capacity=n, integrator=integrator, damping=0.9, check_every=7)
+    ids = world.add_particles(rng.uniform(-1, 1, (n, 2)), rng.uniform(-0.5, 0.5, (n, 2)),
+                              charges=rng.choice([-1.0, 1.0], n))
+    world.add(tq.Magnetism(ids, k=1e-4, eps=1e-2))
+    world.add(tq.Spring(np.stack([ids[:-1], ids[1:]], 1), stiffness=50.0))
+    world.add(tq.Drag(ids, k1=0.05, k2=0.01))
+    assert not world.stages.serial and n * n > SERIAL_WORK
+    return world
+
+
+@pytest.mark.parametrize("integrator", tq.INTEGRATORS)
+def test_run_equals_a_tick_loop(precision, make_world, integrator):
+    worlds = [random_world(make_world, np.random.default_rng(3), integrator) for _ in range(2)]
+    for world in worlds:
+        world.check_every = 25
+        world.tick(1e-3)  # a first tick alone, so a batch starts from a warm cache too
+    for _ in range(130):
+        worlds[0].tick(2e-3)
+    assert worlds[1].run(130, 2e-3) == 130
+    assert worlds[1].stages.serial
+    assert _fingerprint(worlds[0]) == _fingerprint(worlds[1])
+
+
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "leapfrog", "rk4", "forest_ruth"])
+def test_run_equals_a_tick_loop_in_a_parallel_world(precision, make_world, integrator):
+    worlds = [_big_world(make_world, integrator) for _ in range(2)]
+    for _ in range(20):
+        worlds[0].tick(1 / 240)
+    worlds[1].run(20)  # dt defaults to delta
+    assert _fingerprint(worlds[0]) == _fingerprint(worlds[1])
+
+
+def test_simulate_runs_its_ticks_like_tick(precision, make_world):
+    worlds = [random_world(make_world, np.random.default_rng(5), "rk4") for _ in range(2)]
+    for _ in range(10):
+        assert worlds[0].simulate(1 / 60) == 4
+    for _ in range(40):
+        worlds[1].tick(1 / 240)
+    a, b = _fingerprint(worlds[0]), _fingerprint(worlds[1])
+    assert a[:2] == b[:2] and a[4] == b[4] and a[3] == b[3]
+
+
+def _unstable(make_world):
+    world = make_world(capacity=2, integrator="euler", gravity_enabled=False, check_every=10)
+    ids = world.add_particles(np.array([[1.0, 0.0], [0.0, 1.0]]))
+    world.add(tq.FixedSpring(ids, anchors=np.zeros((2, 2)), stiffness=1e6))
+    return world
+
+
+def test_divergence_is_found_at_the_same_tick(make_world):
+    found = []
+    for use_run in (False, True):
+        world = _unstable(make_world)
+        with pytest.raises(tq.SimulationDiverged) as err:
+            if use_run:
+                world.run(10_000, 1e-2)
+            else:
+                for _ in range(10_000):
+                    world.tick(1e-2)
+        found.append((err.value.tick, err.value.time, world.ticks, world.time, world.positions().tobytes()))
+    assert found[0] == found[1]
+    assert found[0][0] % 10 == 0
+
+
+BAD = [
+    ((0,), ValueError), ((-3,), ValueError), ((2.5,), TypeError), ((True,), TypeError), (("3",), TypeError),
+    ((3, math.nan), ValueError), ((3, math.inf), ValueError), ((3, -1e-3), ValueError), ((3, 0.0), ValueError),
+    ((3, "0.1"), TypeError),
+]
+
+
+@pytest.mark.parametrize("args, error", BAD)
+def test_bad_arguments_are_refused_and_change_nothing(make_world, args, error):
+    world = random_world(make_world, np.random.default_rng(1), "verlet")
+    world.run(5, 1e-3)
+    before = _fingerprint(world)
+    with pytest.raises(error, match="ticks|dt"):
+        world.run(*args)
+    assert _fingerprint(world) == before
+
+
+def test_dt_is_needed_without_delta(make_world):
+    world = make_world(capacity=1, delta=None)
+    world.add_particles(np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="dt"):
+        world.run(3)
+    assert world.ticks == 0 and world.time == 0.0
+    assert world.run(3, 0.5) == 3 and world.tick_time == 1.5
