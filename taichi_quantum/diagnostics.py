@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from . import _checks
 
 #: Default ``World.energy_growth_limit``: a particle with a million times the world's whole energy
@@ -63,6 +65,29 @@ class DivergenceMonitor:
         """Record the energy scale (J); a zero or non-finite one is no reference."""
         self.reference_due = False
         self.energy_reference = scale if scale is not None and math.isfinite(scale) and scale > 0 else None
+
+    def take_reference(self, state, n: int) -> None:
+        """Take the reference from the energy shares the last energy kernel wrote into ``state``:
+        ``sum_i (K_i + |U_i|)`` in a fixed order (none while there is no particle or check)."""
+        if not n or not self.energy_check_on:
+            self.set_reference(None)
+            return
+        e_kin, e_pot = state.energy_shares(n)
+        self.set_reference(math.fsum(e_kin.tolist() + np.abs(e_pot).tolist()))
+
+    def energy_violation(self, state, inv_mass: np.ndarray, n: int) -> tuple[int, str] | None:
+        """(lowest particle, what was found) if a particle's kinetic energy is above the bound:
+        one reduction kernel on the device (the state stays there), deterministic (integer min)."""
+        bound = self.energy_bound()
+        if not n or bound is None:
+            return None
+        first = state.first_above_kinetic(n, bound)
+        if first >= n:
+            return None
+        v = state.read_rows(n, state.v)[first]
+        return int(first), (f"has kinetic energy {0.5 * float(v @ v) / float(inv_mass[first]):.3g} J, above "
+                            f"energy_growth_limit {self._energy_growth_limit:.3g} x the reference energy "
+                            f"{self.energy_reference:.3g} J")
 
     def ticks_until_check(self, ticks: int) -> int | None:
         """Ticks from tick count ``ticks`` to the next check (``None``: checks are off)."""

@@ -120,6 +120,10 @@ class ParticleState:
             self.read(n, row, out)
         return out if exact else out.astype(np.float64)
 
+    def energy_shares(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The per-particle kinetic and potential energies the last energy kernel wrote (n,)."""
+        return self.e_kin.to_numpy()[:n], self.e_pot.to_numpy()[:n]
+
     def read_render_rows(self, n: int) -> np.ndarray:
         """The render positions (n, dim), float32."""
         out = np.empty((n, self.dim), dtype=np.float32)

@@ -473,29 +473,19 @@ class World:
         the reference itself is taken once, with :meth:`energy`, after a change of particles or
         generators. The fixed-order (``atomic_min``) result is deterministic.
         """
-        n, monitor = self.count, self._monitor
-        if not n or not monitor.energy_check_on:
-            return
-        if monitor.energy_reference is None:
+        n = self.count
+        if self._monitor.energy_reference is None:
             self._take_energy_reference()
             return
-        first = self._state.first_above_kinetic(n, monitor.energy_bound())
-        if first < n:
-            w = float(self._particles.inv_mass[first])
-            v = self._state.read_rows(n, self._state.v)[first]
-            detail = (f"has kinetic energy {0.5 * float(v @ v) / w:.3g} J, above energy_growth_limit "
-                      f"{monitor.energy_growth_limit:.3g} x the reference energy {monitor.energy_reference:.3g} J")
-            raise SimulationDiverged(self.ticks, self.tick_time, int(first), self._likely_cause(), "energy", detail)
+        found = self._monitor.energy_violation(self._state, self._particles.inv_mass, n)
+        if found is not None:
+            raise SimulationDiverged(self.ticks, self.tick_time, found[0], self._likely_cause(), "energy", found[1])
 
     def _take_energy_reference(self) -> None:
         """Set ``energy_reference`` to the current energy scale (None while it is zero)."""
-        n, monitor = self.count, self._monitor
-        if not n or not monitor.energy_check_on:
-            monitor.set_reference(None)
-            return
-        self.energy()
-        monitor.set_reference(math.fsum(self._state.e_kin.to_numpy()[:n].tolist() +
-                                        np.abs(self._state.e_pot.to_numpy()[:n]).tolist()))
+        if self.count and self._monitor.energy_check_on:
+            self.energy()
+        self._monitor.take_reference(self._state, self.count)
 
     def _likely_cause(self) -> str:
         return likely_cause(self._generators, self._particles.inv_mass, type(self._integrator),
@@ -543,8 +533,8 @@ class World:
         if not n:
             return {"kinetic": 0.0, "potential": 0.0, "total": 0.0}
         self.stages.energy(n, self._integrator.lead)
-        kinetic = math.fsum(self._state.e_kin.to_numpy()[:n].tolist())
-        potential = math.fsum(self._state.e_pot.to_numpy()[:n].tolist())
+        e_kin, e_pot = self._state.energy_shares(n)
+        kinetic, potential = math.fsum(e_kin.tolist()), math.fsum(e_pot.tolist())
         return {"kinetic": kinetic, "potential": potential, "total": kinetic + potential}
 
     def momentum(self) -> np.ndarray:
