@@ -30,7 +30,10 @@ _STARTED = time.perf_counter()  # start-to-first-frame is measured from the impo
 #: Particles further than this many view sizes from the view's centre mean the state exploded.
 EXPLODED_VIEWS = 50.0
 OFFSCREEN_FRAME_DT = 1 / 60  # off screen every frame advances the clock by this much (deterministic)
-MAX_FRAME_DT = 0.25  # a window frame that took longer (a stall) is simulated as this long
+#: In the all-frame mode (``i``, one tick of the whole frame) a window frame that took longer (a
+#: stall) is simulated as this long; with a fixed delta the world's tick cap bounds a frame's work
+#: and counts what it drops in ``world.dropped_time``.
+MAX_FRAME_DT = 0.25
 
 COMMON_CONTROLS = (
     ("space", "pause / resume"),
@@ -102,7 +105,8 @@ class Scene:
         """Called after each simulated frame."""
 
     def paint(self, frame_dt: float) -> float:
-        """Fill the painter from the world; returns the explosion measure (see ``Painter.paint``)."""
+        """Fill the painter from the world; returns the explosion measure (see ``Painter.paint``).
+        frame_dt: the simulated time the frame advanced (speeds are distances over it)."""
         return self.painter.paint(self.world.render_field, self.world.count, *self.view.origin,
                                   1.0 / self.view.width, 1.0 / self.view.height, COLOUR_KIND, 0.0,
                                   1.0 / frame_dt, 1.0)
@@ -145,6 +149,7 @@ class App:
         self.energy = None
         self.frame = 0
         self.frame_dt = OFFSCREEN_FRAME_DT  # the clock time of the current frame (s)
+        self.sim_dt = OFFSCREEN_FRAME_DT  # the simulated time the current frame advanced (s)
         self.repaint = True  # the world changed since the painter last looked at it
         self.first_frame_s = None
         self.rows = []
@@ -268,13 +273,18 @@ class App:
             pointer = self.scene.view.to_world(inp.pointer)
             self.scene.handle(inp, pointer, self.over_hud(inp.pointer))
             now = time.perf_counter()
-            frame_dt = OFFSCREEN_FRAME_DT if a.offscreen else min(max(now - last, 1e-4), MAX_FRAME_DT)
             wall_dt, last = now - last, now
+            # the first window frame follows the start-up (compiling), not a frame of the scene
+            frame_dt = OFFSCREEN_FRAME_DT if a.offscreen or self.frame == 0 else max(wall_dt, 1e-4)
+            if self.world.delta is None:
+                frame_dt = min(frame_dt, MAX_FRAME_DT)
             self.frame_dt = frame_dt
             sim_ms = 0.0
             path = self.frame_path(inp)
             if not self.paused and self.alert is None:
+                before = self.world.time
                 sim_ms = self.simulate(frame_dt)
+                self.sim_dt = self.world.time - before if self.world.time > before else frame_dt
                 self.check_energy(path is not None)
                 self.repaint = True
             self.paint()
@@ -299,7 +309,7 @@ class App:
         if not self.repaint:
             return
         self.repaint = False
-        extent = self.scene.paint(self.frame_dt)
+        extent = self.scene.paint(self.sim_dt)
         if self.scene.explosion_check and extent > EXPLODED_VIEWS and self.alert is None:
             self.alert = (f"SIMULATION DIVERGED: particles are {extent:.3g} view sizes\naway (exploding)\n"
                           "press r to reset")

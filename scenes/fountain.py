@@ -4,6 +4,11 @@ each particle with its own random drag (k1, k2).
 
 The capacity is fixed: every particle exists from the start, parked below the view, and emission
 recycles particles with :meth:`World.respawn` -- first those that left the view, then the oldest.
+
+Emission follows simulated time, never the wall clock: each frame emits ``rate`` times the
+simulated seconds (``world.tick_time``) that passed since the last emission, so a machine that
+cannot keep up (the tick cap drops time, the scene runs in slow motion) still shows the fountain
+the course describes, only slower.
 """
 import math
 
@@ -67,6 +72,7 @@ class Fountain(Scene):
         self.born = np.full(n, -np.inf)  # -inf: free for emission (never emitted or left the view)
         self.carry = 0.0
         self.emitted = 0
+        self.emitted_until = self.world.tick_time  # simulated time the emission has covered (s)
         self.last_ids = np.zeros(0, dtype=np.int64)
         self.last_xy = np.tile(PARK, (n, 1)).astype(np.float32)
 
@@ -82,8 +88,14 @@ class Fountain(Scene):
                 self.rate = min(self.rate * 1.5, 1e6)
 
     def before_simulate(self, frame_dt: float) -> None:
+        """Emit ``rate`` x the simulated time since the last emission (the last frame's ticks;
+        ``frame_dt``, the wall-clock frame, is not used). Each particle gets a random age within that
+        interval and starts where a drag-free flight of that age would have taken it, so the stream
+        stays continuous however many ticks a frame runs."""
         self.born[~self.view.contains(self.last_xy, margin=0.02)] = -np.inf
-        want = self.rate * frame_dt + self.carry
+        now = self.world.tick_time
+        interval, self.emitted_until = max(now - self.emitted_until, 0.0), now
+        want = self.rate * interval + self.carry
         k = min(int(want), len(self.ids))
         self.carry = want - k if k < len(self.ids) else 0.0
         if k == 0:
@@ -93,11 +105,12 @@ class Fountain(Scene):
         ids = np.argpartition(self.born, k - 1)[:k] if k < len(self.ids) else np.arange(k)
         angle = math.pi / 2 + self.rng.uniform(-self.cone, self.cone, k)
         speed = self.rng.uniform(*self.speed_range, k)
-        x = self.emitter + self.rng.normal(0.0, 0.01, (k, 2))
-        v = np.stack([np.cos(angle) * speed, np.sin(angle) * speed], axis=1)
-        self.world.respawn(ids, x, v)
-        now = self.world.time
-        self.born[ids] = now
+        age = self.rng.uniform(0.0, interval, (k, 1))
+        g = self.world.gravity if self.world.gravity_enabled else np.zeros(2)
+        v0 = np.stack([np.cos(angle) * speed, np.sin(angle) * speed], axis=1)
+        x = self.emitter + self.rng.normal(0.0, 0.01, (k, 2)) + v0 * age + 0.5 * g * age ** 2
+        self.world.respawn(ids, x, v0 + g * age)
+        self.born[ids] = now - age[:, 0]
         self.painter.mark_born(ids.astype(np.int32), x.astype(np.float32), now)
         self.emitted += k
         self.last_ids = ids

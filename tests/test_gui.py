@@ -156,3 +156,22 @@ def test_fountain_emits_at_the_pointer(display, tmp_path):
         assert win.settle()["gravity"] == "0"
     finally:
         assert win.quit() == 0
+
+
+def test_fountain_follows_simulated_time_when_the_tick_cap_binds(display, tmp_path):
+    """0.2 ms ticks, at most 8 a frame: real time needs 625 frames/s, far more than 20,000 particles
+    get here, so the cap drops time (slow motion); the emission still is rate x simulated seconds."""
+    from scenes.fountain import Fountain
+
+    win = Window(display, tmp_path, "fountain", "--particles", "20000", "--delta", "0.0002")
+    renderer_or_skip(win, "ggui")
+    try:
+        rows = win.wait_rows(60)
+    finally:
+        assert win.quit() == 0
+    rows = rows[5:]  # after the start-up frames
+    simulated = float(rows[-2]["tick_time"]) - float(rows[0]["tick_time"])  # emission lags one frame
+    wall = sum(float(row["wall_ms"]) for row in rows[1:]) / 1e3
+    assert simulated < 0.9 * wall, "the tick cap did not bind: no slow motion to test"
+    emitted = int(rows[-1]["emitted"]) - int(rows[1]["emitted"])
+    assert emitted / simulated == pytest.approx(Fountain.default_rate, rel=0.1)

@@ -143,7 +143,8 @@ def test_fountain_emits_at_the_scripted_pointer(offscreen, tmp_path):
                                      "keys": [[7, "g"]]})
     r = offscreen(Fountain, "--frames", "10", "--every", "10", "--script", script)
     view = r.scene.view
-    for row in r.rows:
+    assert int(r.rows[0]["emitted_now"]) == 0  # frame 0 follows no simulated time: nothing is owed
+    for row in r.rows[1:]:
         f = int(row["frame"])
         want = view.to_world((0.25, 0.3) if f <= 5 else (0.75, 0.5))
         assert int(row["emitted_now"]) > 0
@@ -159,6 +160,7 @@ def test_fountain_recycles_oldest_first():
     scene = Fountain(opts)
     try:
         scene.rate = 600 * 60  # 600 per frame: the second frame must recycle the 200 oldest
+        scene.world.simulate(1 / 60)  # emission is owed for simulated time only
         scene.before_simulate(1 / 60)
         first = scene.last_ids.copy()
         scene.world.simulate(1 / 60)
@@ -167,9 +169,21 @@ def test_fountain_recycles_oldest_first():
         second = scene.last_ids
         assert len(first) == len(second) == 600
         assert len(np.intersect1d(first, second)) == 200
-        assert np.all(scene.born[second] == scene.world.time)
+        now = scene.world.tick_time  # born at random times within the interval owed
+        assert np.all((scene.born[second] <= now) & (scene.born[second] >= now - 1 / 60 - 1e-12))
     finally:
         scene.close()
+
+
+def test_fountain_emits_its_rate_per_simulated_second(offscreen):
+    """1 ms ticks, at most 8 a frame: off screen's 1/60 s frames need 16.7, so the cap drops half of
+    each frame (slow motion); the emission still follows simulated time: rate x tick_time."""
+    r = offscreen(Fountain, "--frames", "30", "--every", "30", "--delta", "0.001", "--particles", "20000")
+    rows = r.rows
+    assert all(int(row["ticks"]) == 8 for row in rows)  # the cap binds every frame
+    emitted = int(rows[-1]["emitted"]) - int(rows[1]["emitted"])
+    simulated = float(rows[-2]["tick_time"]) - float(rows[0]["tick_time"])  # emission lags a frame
+    assert emitted / simulated == pytest.approx(Fountain.default_rate, rel=0.01)
 
 
 def test_charges_pointer_charge_follows_buttons_and_keys(offscreen, tmp_path):
