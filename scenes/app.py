@@ -15,6 +15,7 @@ import os
 import sys
 import textwrap
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,6 +35,8 @@ OFFSCREEN_FRAME_DT = 1 / 60  # off screen every frame advances the clock by this
 #: stall) is simulated as this long; with a fixed delta the world's tick cap bounds a frame's work
 #: and counts what it drops in ``world.dropped_time``.
 MAX_FRAME_DT = 0.25
+RATIO_WINDOW_S = 1.0  # the simulated / real time ratio is measured over the last second of frames
+SLOW_MOTION_BELOW = 0.95  # the HUD says "slow motion" below this simulated / real time ratio
 
 COMMON_CONTROLS = (
     ("space", "pause / resume"),
@@ -150,6 +153,9 @@ class App:
         self.frame = 0
         self.frame_dt = OFFSCREEN_FRAME_DT  # the clock time of the current frame (s)
         self.sim_dt = OFFSCREEN_FRAME_DT  # the simulated time the current frame advanced (s)
+        self.sim_ratio = 1.0  # simulated seconds per real second over the last RATIO_WINDOW_S (HUD, stats)
+        self._marks = deque()  # (clock s, world.time s) after each simulated frame, for sim_ratio
+        self._clock = 0.0  # off screen the frames' clock (OFFSCREEN_FRAME_DT each), in a window unused
         self.repaint = True  # the world changed since the painter last looked at it
         self.first_frame_s = None
         self.rows = []
@@ -199,6 +205,7 @@ class App:
         mode = f"delta {w.delta * 1e3:.3g} ms, interpolated (i)" if w.delta is not None else "all-frame mode (i)"
         lines = [f"{self.scene.title}",
                  f"{self.fps:5.1f} fps   {self.ticks} ticks/frame",
+                 self.time_line(),
                  mode,
                  f"{w.count:,} particles   {w.integrator}",
                  f"gravity {'on' if w.gravity_enabled else 'off'} (g)"]
@@ -208,6 +215,27 @@ class App:
         if self.paused:
             lines.append("PAUSED (space)")
         return lines
+
+    def dropped_ticks(self) -> int:
+        """Ticks the world's cap dropped so far (its ``dropped_time`` in ticks)."""
+        delta = self.world.delta or self.delta
+        return round(self.world.dropped_time / delta) if delta else 0
+
+    def time_line(self) -> str:
+        """The HUD's honest clock: real time, or the slow-motion factor and the ticks dropped."""
+        if self.sim_ratio < SLOW_MOTION_BELOW:
+            return f"slow motion x{self.sim_ratio:.2f}, {self.dropped_ticks():,} ticks dropped"
+        return f"real time (simulated / real x{self.sim_ratio:.2f})"
+
+    def measure_ratio(self, clock: float) -> None:
+        """Update ``sim_ratio``: simulated seconds (``world.time``) over clock seconds (wall time in a
+        window, the frames' clock off screen) across the frames of the last ``RATIO_WINDOW_S``."""
+        marks = self._marks
+        marks.append((clock, self.world.time))
+        while len(marks) > 2 and clock - marks[1][0] >= RATIO_WINDOW_S:
+            marks.popleft()
+        if len(marks) >= 2 and clock > marks[0][0]:
+            self.sim_ratio = (marks[-1][1] - marks[0][1]) / (clock - marks[0][0])
 
     # -- one frame ---------------------------------------------------------------------------------
     def read_input(self) -> InputState:
@@ -281,12 +309,16 @@ class App:
             self.frame_dt = frame_dt
             sim_ms = 0.0
             path = self.frame_path(inp)
+            self._clock += OFFSCREEN_FRAME_DT
             if not self.paused and self.alert is None:
                 before = self.world.time
                 sim_ms = self.simulate(frame_dt)
                 self.sim_dt = self.world.time - before if self.world.time > before else frame_dt
+                self.measure_ratio(self._clock if a.offscreen else now)
                 self.check_energy(path is not None)
                 self.repaint = True
+            else:
+                self._marks.clear()  # paused time is neither simulated nor slow motion
             self.paint()
             draw_start = time.perf_counter()
             if path is not None or not a.offscreen:
@@ -332,6 +364,7 @@ class App:
         row = {"frame": self.frame, "time": round(w.time, 9), "tick_time": round(w.tick_time, 9),
                "ticks": self.ticks if not self.paused else 0, "total_ticks": w.ticks, "count": w.count,
                "kinetic": e.get("kinetic", ""), "potential": e.get("potential", ""), "energy": e.get("total", ""),
+               "dropped_time": round(w.dropped_time, 9), "sim_ratio": round(self.sim_ratio, 4),
                "sim_ms": round(sim_ms, 3), "draw_ms": round(draw_ms, 3), "wall_ms": round(wall_dt * 1e3, 3),
                "gravity": int(w.gravity_enabled), "interpolated": int(w.delta is not None),
                "paused": int(self.paused), "diverged": int(self.alert is not None),
@@ -358,6 +391,8 @@ class App:
                 "integrator": self.args.integrator, "delta": self.delta, "particles": self.world.count,
                 "arch": self.args.arch, "precision": self.args.precision,
                 "first_frame_s": self.first_frame_s,
+                "dropped_time": self.world.dropped_time,
+                "sim_ratio": self.world.time / self._clock if self.args.offscreen and self._clock else None,
                 "fps": (1e3 * len(walls) / sum(walls)) if walls and sum(walls) > 0 else None,
                 "sim_ms_mean": float(np.mean([r["sim_ms"] for r in self.rows])) if self.rows else None,
                 "draw_ms_mean": float(np.mean([r["draw_ms"] for r in self.rows if r["image"]] or [0.0]))}

@@ -58,7 +58,7 @@ def build_parser(scene_cls) -> argparse.ArgumentParser:
               "  default script.\n\n"
               f"renderer: GGUI (Vulkan) by default; without Vulkan the ti.GUI fallback is used (also forced by\n"
               f"  --renderer fallback or {RENDERER_ENV}=fallback). Software Vulkan: apt-get install mesa-vulkan-drivers.\n"
-              "off screen: DIR gets NAME_00000.png ... (every K-th frame), NAME_stats.csv (per frame: time, ticks,\n"
+              "off screen: DIR gets NAME_00000.png ... (every K-th frame), NAME_stats.csv (per frame: time, ticks,\n  dropped_time, sim_ratio (simulated / real time, the HUD's slow-motion figure),\n"
               "  count, energy, timings, scene columns) and NAME_summary.json (fps, start-to-first-frame time).")
     p = OneLineParser(prog=f"python -m scenes.{scene_cls.name}", description=f"{scene_cls.title}: {scene_cls.summary}",
                 epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -167,8 +167,18 @@ def test_fountain_follows_simulated_time_when_the_tick_cap_binds(display, tmp_pa
     renderer_or_skip(win, "ggui")
     try:
         rows = win.wait_rows(60)
+        while sum(float(row["wall_ms"]) for row in rows[5:]) < 1600:  # > 1 s of frames: a full ratio window
+            rows = win.settle(20) and win.rows()
     finally:
         assert win.quit() == 0
+    # the HUD's slow-motion figure (also in the stats) is simulated time over wall time, last second
+    window, back = 0.0, len(rows) - 1
+    while window + float(rows[back]["wall_ms"]) / 1e3 <= 1.0:
+        window += float(rows[back]["wall_ms"]) / 1e3
+        back -= 1
+    shown = (float(rows[-1]["time"]) - float(rows[back]["time"])) / window
+    assert float(rows[-1]["sim_ratio"]) == pytest.approx(shown, rel=0.1)
+    assert float(rows[-1]["sim_ratio"]) < 0.95 and float(rows[-1]["dropped_time"]) > 0
     rows = rows[5:]  # after the start-up frames
     simulated = float(rows[-2]["tick_time"]) - float(rows[0]["tick_time"])  # emission lags one frame
     wall = sum(float(row["wall_ms"]) for row in rows[1:]) / 1e3

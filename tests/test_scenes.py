@@ -184,6 +184,12 @@ def test_fountain_emits_its_rate_per_simulated_second(offscreen):
     emitted = int(rows[-1]["emitted"]) - int(rows[1]["emitted"])
     simulated = float(rows[-2]["tick_time"]) - float(rows[0]["tick_time"])  # emission lags a frame
     assert emitted / simulated == pytest.approx(Fountain.default_rate, rel=0.01)
+    # honest slow motion: 8 ms simulated per 1/60 s frame, the rest counted as dropped
+    assert float(rows[-1]["sim_ratio"]) == pytest.approx(0.008 * 60, rel=0.01)  # remainders carried between frames
+    assert float(rows[-1]["dropped_time"]) == pytest.approx(30 * (1 / 60 - 0.008), abs=1e-3)
+    assert r.app.time_line() == f"slow motion x{r.app.sim_ratio:.2f}, {r.app.dropped_ticks():,} ticks dropped"
+    assert r.app.time_line() in r.app.hud_lines()
+    assert r.summary["sim_ratio"] == pytest.approx(0.48, rel=0.02) and r.summary["dropped_time"] > 0
 
 
 def test_charges_pointer_charge_follows_buttons_and_keys(offscreen, tmp_path):
