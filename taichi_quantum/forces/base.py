@@ -10,6 +10,12 @@ integrators' stage kernels call:
   Forces are *gathered* per particle (springs through a CSR adjacency, magnetism over all members),
   never scattered with float atomics, so sums run in a fixed order and results are bitwise
   reproducible on any thread count.
+* ``prepare(s, serial)`` and ``prepared_force(i, xi, vi, s)`` (coupled generators): ``prepare`` is one
+  parallel loop over the generator's entries that evaluates, once, what several particles share at
+  stage row ``s`` (a spring's force, needed by both its ends); the integrators' stages run it before
+  each loop that gathers forces at row ``s``, and ``prepared_force`` then gathers those results.
+  By default ``prepare`` does nothing and ``prepared_force`` is ``force``. ``force`` itself needs no
+  ``prepare`` (the implicit solver calls it directly).
 * ``potential(i)``: particle ``i``'s share of the generator's potential energy at row 0 (a pair
   energy is split half to each end).
 * springs only: ``jacobian_apply(i, dx, s)`` and ``jacobian_diagonal(i, s)``, the (clamped) force
@@ -192,6 +198,17 @@ class ForceGenerator:
     def max_damping_rate(self, inv_mass: np.ndarray) -> float:
         """The largest linear drag rate k1/m (1/s) it puts on a particle (0: none)."""
         return 0.0
+
+    @ti.func
+    def prepare(self, s, serial):
+        """Evaluate what the entries share at stage row ``s`` (nothing here; see the module docstring).
+        ``serial``: run the loop on the launching thread (``Stages.serial``)."""
+        pass
+
+    @ti.func
+    def prepared_force(self, i, xi, vi, s):
+        """The force on particle ``i`` at row ``s`` once ``prepare(s)`` ran (here: ``force``)."""
+        return self.force(i, xi, vi, s)
 
     @ti.func
     def potential(self, i):

@@ -126,22 +126,37 @@ class Spring(SpringLaw):
     def _declare(self, fb, capacity, dim):
         m = len(self._pairs)
         self._declare_law(fb, m)
-        # CSR adjacency: entries offsets[i]..offsets[i+1] are particle i's springs.
+        # Each spring's ends, and the force on its first end at the last prepare() (the second end
+        # feels the opposite). The i32 and real fields are in separate place()s (Vulkan overlaps them).
+        self.first, self.second = ti.field(ti.i32), ti.field(ti.i32)
+        fb.dense(ti.i, padded_length(m)).place(self.first, self.second)
+        self.pair_force = ti.Vector.field(dim, self._real)
+        fb.dense(ti.i, padded_length(m)).place(self.pair_force)
+        # CSR adjacency: entries offsets[i]..offsets[i+1] are particle i's springs: the other end,
+        # the spring, and the spring signed for the gather of pair_force (k when i is the first end,
+        # -1 - k when it is the second).
         self.offsets = ti.field(ti.i32)
         fb.dense(ti.i, padded_length(capacity + 1)).place(self.offsets)
         self.other = ti.field(ti.i32)
         self.spring_of = ti.field(ti.i32)
         fb.dense(ti.i, padded_length(2 * m)).place(self.other, self.spring_of)
+        self.signed_spring = ti.field(ti.i32)
+        fb.dense(ti.i, padded_length(2 * m)).place(self.signed_spring)
         a, b = self._pairs[:, 0], self._pairs[:, 1]
         offsets, order = incidence(np.concatenate([a, b]), capacity)
+        springs = np.arange(m)
         self._csr = (offsets, padded(np.concatenate([b, a])[order], np.int32),
-                     padded(np.concatenate([np.arange(m)] * 2)[order], np.int32))
+                     padded(np.concatenate([springs] * 2)[order], np.int32),
+                     padded(np.concatenate([springs, -1 - springs])[order], np.int32))
 
     def _upload(self):
-        offsets, other, spring_of = self._csr
+        offsets, other, spring_of, signed_spring = self._csr
+        self.first.from_numpy(padded(self._pairs[:, 0], np.int32))
+        self.second.from_numpy(padded(self._pairs[:, 1], np.int32))
         self.offsets.from_numpy(padded(offsets, np.int32))
         self.other.from_numpy(other)
         self.spring_of.from_numpy(spring_of)
+        self.signed_spring.from_numpy(signed_spring)
         self._write_law()
 
     def entries(self):
@@ -152,9 +167,32 @@ class Spring(SpringLaw):
 
     @ti.func
     def force(self, i, xi, vi, s):
+        """Particle i's springs evaluated from its end (each spring twice per tick; the implicit
+        solver's gather)."""
         f = ti.Vector.zero(self._real, xi.n)
         for e in range(self.offsets[i], self.offsets[i + 1]):
             f += self.spring_force(xi - self._state.x[s, self.other[e]], self.spring_of[e])
+        return f
+
+    @ti.func
+    def prepare(self, s, serial):
+        """pair_force[k] = the force of spring k on its first end at row s: each spring once."""
+        ti.loop_config(serialize=serial)
+        for k in range(self.size):
+            d = self._state.x[s, self.first[k]] - self._state.x[s, self.second[k]]
+            self.pair_force[k] = self.spring_force(d, k)
+
+    @ti.func
+    def prepared_force(self, i, xi, vi, s):
+        """The signed pair forces of particle i's springs, summed in CSR order (fixed, no atomics).
+        Bitwise the same as ``force``: the law is odd in d, and d = x_b - x_a is exactly -(x_a - x_b)."""
+        f = ti.Vector.zero(self._real, xi.n)
+        for e in range(self.offsets[i], self.offsets[i + 1]):
+            code = self.signed_spring[e]
+            if code >= 0:
+                f += self.pair_force[code]
+            else:
+                f -= self.pair_force[-1 - code]
         return f
 
     @ti.func

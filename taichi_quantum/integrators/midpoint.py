@@ -19,6 +19,7 @@ class Midpoint(Integrator):
     @ti.func
     def body(self, st: ti.template(), n, dt, damp):
         st.euler_to(n, 0, dt / 2)
+        st.prepare(1)
         ti.loop_config(serialize=st.serial)
         for i in range(n):
             a1 = st.accel(i, st.x[1, i], st.v[1, i], 1)

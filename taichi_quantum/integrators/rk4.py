@@ -39,6 +39,7 @@ class RK4(Integrator):
             st.euler_to(n, 0, dt / 2)
             st.euler_to(n, 1, dt / 2)
             st.euler_to(n, 2, dt)
+            st.prepare(3)
             ti.loop_config(serialize=st.serial)
             for i in range(n):
                 a3 = st.accel(i, st.x[3, i], st.v[3, i], 3)

@@ -4,7 +4,9 @@ A stage is a ``@ti.func`` holding one parallel loop over the particles; an integ
 (``Integrator.body``) is a short list of stages, and a tick kernel runs that body once or many
 times (see ``integrators.base``). The acceleration of particle i is ``A_i(x, v) = g + F_i(x, v) / m_i``
 (zero for a fixed particle), with the force gathered from every registered generator inside the
-stage that needs it: one launch evaluates every generator, in a fixed order.
+stage that needs it: one launch evaluates every generator, in a fixed order. A coupled stage first
+runs the generators' ``prepare`` at the row it reads (its own parallel loop, e.g. over the springs:
+each spring's force evaluated once), then gathers per particle (``prepared_force``).
 
 ``fused`` (no generator is coupled, i.e. every force depends on the particle's own state only):
 an integrator may then run its whole tick in one loop and keep intermediate stages in registers.
@@ -52,16 +54,24 @@ class Stages:
         """a_i = g + (sum of the generators' forces) / m_i at stage row s; zero for a fixed particle."""
         f = ti.Vector.zero(self.real, self.dim)
         for gen in ti.static(self.generators):
-            f += gen.force(i, xi, vi, s)
+            f += gen.prepared_force(i, xi, vi, s)
         acc = ti.Vector.zero(self.real, self.dim)
         if self.inv_mass[i] > 0:
             acc = self.gravity[None] + self.inv_mass[i] * f
         return acc
 
+    @ti.func
+    def prepare(self, s):
+        """Every generator's ``prepare(s)`` (springs: each spring's force once, in a parallel loop
+        over the springs): called before each coupled loop that evaluates ``accel`` at row s."""
+        for gen in ti.static(self.generators):
+            gen.prepare(s, self.serial)
+
     # -- stages (each a parallel loop over the particles) ---------------------------------------
     @ti.func
     def accelerations(self, n, s):
         """a[s] = A(x[s], v[s])."""
+        self.prepare(s)
         ti.loop_config(serialize=self.serial)
         for i in range(n):
             self.a[s, i] = self.accel(i, self.x[s, i], self.v[s, i], s)
@@ -70,6 +80,7 @@ class Stages:
     def euler_to(self, n, s, h):
         """a[s] at stage s, then Euler from the base state by h to stage s + 1. The positions
         written (row s + 1) are not the ones read (row s), so this is race-free in one loop."""
+        self.prepare(s)
         ti.loop_config(serialize=self.serial)
         for i in range(n):
             ai = self.accel(i, self.x[s, i], self.v[s, i], s)
@@ -108,6 +119,7 @@ class Stages:
         """a = A(x, v + predict * a_old), then v = damp (v + kick * a). The stored velocity lags x
         here; velocity-dependent forces (drag) see it extrapolated to x's time with the cached
         acceleration: O(h^2) instead of O(h). Position-only forces ignore the velocity."""
+        self.prepare(0)
         ti.loop_config(serialize=self.serial)
         for i in range(n):
             ai = self.accel(i, self.x[0, i], self.v[0, i] + predict * self.a[0, i], 0)
