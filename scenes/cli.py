@@ -19,7 +19,7 @@ from taichi_quantum.runtime import ARCHS, PRECISIONS
 
 from .app import COMMON_CONTROLS, App, Options, write_outputs
 from .input import ScriptedInput, check_script
-from .render import RENDERER_ENV, RENDERERS, make_renderer
+from .render import RENDERER_ENV, RENDERERS, display_problem, make_renderer
 
 
 def _delta(text: str) -> float:
@@ -127,11 +127,17 @@ def script_from(args, scene_cls) -> ScriptedInput | None:
 
 
 def run(scene_cls, argv=None, init: bool = True) -> int:
-    """Run a scene from command-line arguments; returns the exit status.
+    """Run a scene from command-line arguments; returns the exit status (2: bad flags, or a window
+    was asked for and no display answers: one line says so, see ``display_problem``).
 
     init=False keeps the current Taichi runtime (tests run scenes inside their own session).
     """
     args = parse_args(scene_cls, argv)
+    problem = None if args.offscreen else display_problem()
+    if problem:
+        print(f"python -m scenes.{scene_cls.name}: cannot open a window ({problem}); "
+              f"--offscreen renders PNG frames without one", file=sys.stderr)
+        return 2
     if init:
         tq.init(arch=args.arch, precision=args.precision, threads=args.threads)
     script = script_from(args, scene_cls)

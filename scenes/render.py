@@ -6,6 +6,10 @@ Vulkan), :func:`make_renderer` and the HUD text drawn on ti.GUI canvases.
 Data flows one way: world render field -> :class:`Painter` -> renderer. Imports only ``scenes.input``
 (a renderer polls the window into an :class:`~scenes.input.InputState`).
 """
+import os
+import subprocess
+import sys
+
 import numpy as np
 import taichi as ti
 
@@ -15,6 +19,37 @@ from .input import BUTTONS, InputState, key_name
 RENDERER_ENV = "TQ_RENDERER"
 RENDERERS = ("auto", "ggui", "fallback")
 HUD_PANEL = (0.01, 0.01, 0.46, 0.56)  # GGUI window HUD panel: x, y from the top-left, width, height
+PROBE_TIMEOUT_S = 10.0  # a display that has not answered by then counts as unreachable
+
+# Opens the X display named by DISPLAY with libX11 (what GLFW does first) and says whether it answered.
+_PROBE = ("import ctypes, ctypes.util, sys\n"
+          "name = ctypes.util.find_library('X11') or 'libX11.so.6'\n"
+          "try:\n    x11 = ctypes.cdll.LoadLibrary(name)\n"
+          "except OSError:\n    sys.exit(4)\n"
+          "x11.XOpenDisplay.restype = ctypes.c_void_p\n"
+          "sys.exit(0 if x11.XOpenDisplay(None) else 3)\n")
+
+
+def display_problem() -> str | None:
+    """Why no window can open here, or None when the X display answers.
+
+    Probed in a short child process (no Taichi, about 50 ms) before any window is made, because
+    Taichi ends the whole process (status 0 or 1, "cannot initialize GLFW") when GLFW cannot reach
+    the display: no ``except`` can catch that. The child also bounds a display that hangs.
+    """
+    display = os.environ.get("DISPLAY")
+    if not display:
+        return "no display: DISPLAY is not set"
+    try:
+        status = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True,
+                                timeout=PROBE_TIMEOUT_S).returncode
+    except subprocess.TimeoutExpired:
+        return f"the display DISPLAY={display} did not answer within {PROBE_TIMEOUT_S:g} s"
+    if status == 0:
+        return None
+    if status == 4:
+        return "libX11 is not installed (apt-get install libx11-6)"
+    return f"the display DISPLAY={display} cannot be reached"
 
 
 # -- the view and the painter --------------------------------------------------------------------

@@ -324,6 +324,41 @@ def test_cli_bad_flag_in_a_subprocess():
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+def unreachable_display() -> str:
+    """A display name no X server answers on here (no socket, no lock file)."""
+    number = next(n for n in range(99, 200) if not os.path.exists(f"/tmp/.X11-unix/X{n}")
+                  and not os.path.exists(f"/tmp/.X{n}-lock"))
+    return f":{number}"
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_window_without_a_reachable_display_says_so_and_exits_2(name, monkeypatch, capsys):
+    """Taichi would end the process ("cannot initialize GLFW"): the display is probed first."""
+    monkeypatch.setenv("DISPLAY", unreachable_display())
+    assert cli.run(SCENES[name], ["--frames", "3"], init=False) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot open a window" in err[0] and "cannot be reached" in err[0]
+    assert "--offscreen" in err[0]
+
+
+def test_make_demo_with_an_unreachable_display_renders_off_screen(tmp_path):
+    """DISPLAY=:99 make demo: one line says no window can open, then all three scenes are rendered
+    off screen; make passes ARGS to the demo."""
+    if subprocess.run(["make", "-q", "venv"], capture_output=True).returncode != 0:
+        pytest.skip("the .venv of `make` is not set up (make would install it)")
+    env = dict(os.environ, DISPLAY=unreachable_display())
+    env.pop(render.RENDERER_ENV, None)
+    r = subprocess.run(["make", "-s", "demo", f"ARGS=--frames 1 --out {tmp_path} --size 160x120"],
+                       capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stdout + r.stderr
+    said = [line for line in r.stdout.splitlines() if "cannot open a window" in line]
+    assert len(said) == 1 and "off screen" in said[0] and "cannot be reached" in said[0]
+    for name in SCENES:
+        summary = json.loads((tmp_path / name / f"{name}_summary.json").read_text())
+        assert summary["size"] == [160, 120]  # the scene flag from ARGS reached the scenes
+        assert (tmp_path / name / f"{name}_00000.png").exists()
+
+
 def test_demo_on_a_bare_machine(tmp_path):
     """make demo without a display or a Vulkan driver (the loader is pointed at none): each scene
     says in one line that GGUI is unavailable and how to get it, and the fallback writes its frames."""
