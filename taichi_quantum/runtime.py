@@ -12,6 +12,8 @@ import taichi as ti
 
 ARCHS = ("cpu", "cuda", "vulkan", "metal", "opengl", "gpu")
 PRECISIONS = ("f32", "f64")
+#: Taichi's names of its CPU backends, all called "cpu" here.
+CPU_ARCHS = ("x64", "arm64")
 
 
 @dataclass
@@ -30,9 +32,17 @@ RUNTIME = _Runtime()
 def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None, **ti_kwargs) -> None:
     """(Re)initialise Taichi for taichi_quantum.
 
-    arch: one of ``ARCHS`` (Taichi's backend names). precision: ``"f32"`` or ``"f64"``, the type of
-    every real field and literal. threads: CPU worker threads (``cpu_max_num_threads``), ``None`` for
-    Taichi's default. Extra keyword arguments go to ``ti.init`` unchanged.
+    arch: one of ``ARCHS`` (Taichi's backend names; ``"gpu"``: the first GPU backend Taichi finds).
+    precision: ``"f32"`` or ``"f64"``, the type of every real field and literal. threads: CPU worker
+    threads (``cpu_max_num_threads``), ``None`` for Taichi's default. Extra keyword arguments go to
+    ``ti.init`` unchanged.
+
+    Taichi falls back to the CPU, with only a log line, when the backend asked for cannot start (no
+    CUDA driver, no Vulkan device). That would leave a world reporting "cuda" while it runs on the
+    CPU, so the backend Taichi really started is read back (:func:`started_arch`): a GPU backend
+    asked for and not started raises ``RuntimeError`` (Taichi is reset and taichi_quantum is left
+    uninitialised: call ``init`` again, e.g. with ``arch="cpu"``); for ``"gpu"``, ``RUNTIME.arch``
+    records the backend found.
     """
     if not isinstance(arch, str) or arch not in ARCHS:
         raise ValueError(f"arch must be one of {ARCHS}, got {arch!r}")
@@ -47,12 +57,27 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None, 
     real = ti.f64 if precision == "f64" else ti.f32
     ti_kwargs.setdefault("log_level", ti.WARN)
     ti.init(arch=getattr(ti, arch), default_fp=real, **ti_kwargs)
+    RUNTIME.generation += 1  # every world made before is gone, whatever happens next
+    started = started_arch()
+    if arch != started and (arch != "gpu" or started == "cpu"):
+        RUNTIME.initialised = False
+        ti.reset()
+        raise RuntimeError(f"tq.init(arch={arch!r}): Taichi could not start "
+                           f"{'a GPU backend' if arch == 'gpu' else 'the ' + arch + ' backend'} on this machine "
+                           f"and fell back to {started}; taichi_quantum is not initialised "
+                           f"(call tq.init(arch='cpu', ...) to run on the CPU)")
     RUNTIME.initialised = True
-    RUNTIME.generation += 1
-    RUNTIME.arch = arch
+    RUNTIME.arch = started
     RUNTIME.precision = precision
     RUNTIME.real = real
     RUNTIME.np_real = "float64" if precision == "f64" else "float32"
+
+
+def started_arch() -> str:
+    """The backend the current Taichi runtime really runs on, in ``ARCHS``' names ("cpu" for x64
+    and arm64; another Taichi backend by its Taichi name)."""
+    name = ti.lang.impl.current_cfg().arch.name
+    return "cpu" if name in CPU_ARCHS else name
 
 
 def require_init() -> int:
