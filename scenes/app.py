@@ -49,6 +49,13 @@ COMMON_CONTROLS = (
 )
 
 
+def step_damping(damping: float, direction: int, steps: int = 10) -> float:
+    """One key press of the damping (fraction of velocity kept per second): one of ``steps`` steps
+    up or down, in [0, 1], landing on the grid k / steps exactly (five presses down from 0.5 give
+    exactly 0.0, not 2.8e-17)."""
+    return min(1.0, max(0.0, (round(damping * steps) + direction) / steps))
+
+
 # -- the scene interface ---------------------------------------------------------------------------
 @dataclass
 class Options:
@@ -151,6 +158,7 @@ class App:
         self.ticks = 0
         self.energy = None
         self.frame = 0
+        self.resets = 0  # r presses (and reset buttons) so far
         self.frame_dt = OFFSCREEN_FRAME_DT  # the clock time of the current frame (s)
         self.sim_dt = OFFSCREEN_FRAME_DT  # the simulated time the current frame advanced (s)
         self.sim_ratio = 1.0  # simulated seconds per real second over the last RATIO_WINDOW_S (HUD, stats)
@@ -167,6 +175,7 @@ class App:
 
     def reset(self) -> None:
         self.scene.reset()
+        self.resets += 1
         self.alert = None
         self.repaint = True
 
@@ -368,6 +377,7 @@ class App:
                "sim_ms": round(sim_ms, 3), "draw_ms": round(draw_ms, 3), "wall_ms": round(wall_dt * 1e3, 3),
                "gravity": int(w.gravity_enabled), "interpolated": int(w.delta is not None),
                "paused": int(self.paused), "diverged": int(self.alert is not None),
+               "hud": int(self.show_hud), "resets": self.resets,
                "image": os.path.basename(path) if path else ""}
         row.update(self.scene.stats())
         if self.args.offscreen:  # a window may run for hours: its rows go only to --log

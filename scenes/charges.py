@@ -7,7 +7,7 @@ import numpy as np
 
 import taichi_quantum as tq
 
-from .app import Scene
+from .app import Scene, step_damping
 from .cli import main
 from .render import Painter
 
@@ -78,10 +78,8 @@ class Charges(Scene):
                 self.set_sign(0)
             elif key == "w":
                 self.walls = not self.walls
-            elif key in ("left", ","):
-                self.world.damping = max(0.0, self.world.damping - 0.1)
-            elif key in ("right", "."):
-                self.world.damping = min(1.0, self.world.damping + 0.1)
+            elif key in ("left", ",", "right", "."):
+                self.world.damping = step_damping(self.world.damping, -1 if key in ("left", ",") else 1)
 
     def after_simulate(self) -> None:
         if self.walls:

@@ -148,7 +148,7 @@ class Fountain(Scene):
         return {"alive": self.alive, "emitted": self.emitted, "emitted_now": emitted_now,
                 "emit_x": round(float(mean[0]), 5), "emit_y": round(float(mean[1]), 5),
                 "pointer_x": round(float(self.emitter[0]), 5), "pointer_y": round(float(self.emitter[1]), 5),
-                "rate": self.rate}
+                "rate": self.rate, "colour": "speed" if self.colour_mode == COLOUR_SPEED else "age"}
 
 
 if __name__ == "__main__":

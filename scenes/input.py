@@ -14,7 +14,7 @@ BUTTONS = ("LMB", "RMB", "MMB")
 # Key names of GGUI, ti.GUI (X11 keysyms) and scripts, mapped to one spelling.
 _KEY_ALIASES = {" ": "space", "escape": "escape", "esc": "escape", "bracketleft": "[", "bracketright": "]",
                 "comma": ",", "period": ".", "minus": "-", "equal": "=", "plus": "+", "kp_add": "+",
-                "kp_subtract": "-"}
+                "kp_subtract": "-", "kp_equal": "=", **{f"kp_{d}": str(d) for d in range(10)}}
 
 
 def key_name(raw: str) -> str:

@@ -11,7 +11,7 @@ import numpy as np
 import taichi_quantum as tq
 from taichi_quantum.builders import highest_frequency, sheet_positions, sheet_springs
 
-from .app import Scene
+from .app import Scene, step_damping
 from .cli import main
 from .render import Painter
 
@@ -53,7 +53,7 @@ class Springs(Scene):
         names = ", ".join(f"{i + 1} {name}" for i, name in enumerate(cls.integrator_keys()))
         return (("LMB drag", "pull the nearest particle with a spring to the pointer"),
                 (f"1-{len(cls.integrator_keys())}", f"integrator: {names} (also buttons)"),
-                ("n / b", "next / previous integrator (GGUI windows do not report digit keys)"),
+                ("n / b", "next / previous integrator"),
                 ("down / up or [ / ]", "spring stiffness / 1.25, x 1.25 (also sliders: network, pins, mouse)"),
                 ("left / right or , / .", "damping: keep less / more velocity per second (also a slider)"))
 
@@ -128,10 +128,8 @@ class Springs(Scene):
                 self.set_stiffness(network=max(1.0, self.stiffness / 1.25))
             elif key in ("up", "]"):
                 self.set_stiffness(network=min(1e5, self.stiffness * 1.25))
-            elif key in ("left", ","):
-                self.world.damping = max(0.0, self.world.damping - 0.1)
-            elif key in ("right", "."):
-                self.world.damping = min(1.0, self.world.damping + 0.1)
+            elif key in ("left", ",", "right", "."):
+                self.world.damping = step_damping(self.world.damping, -1 if key in ("left", ",") else 1)
         if self.dragged >= 0:
             if "LMB" in inp.held:
                 if not np.array_equal(self.mouse.anchors[0], pointer):

@@ -5,6 +5,7 @@ pointer is and g switches gravity off. GGUI needs Vulkan (software Vulkan in CI)
 runs the ti.GUI fallback window (forced with --renderer fallback), which needs only X11.
 """
 import csv
+import re
 import os
 import shutil
 import subprocess
@@ -185,3 +186,88 @@ def test_fountain_follows_simulated_time_when_the_tick_cap_binds(display, tmp_pa
     assert simulated < 0.9 * wall, "the tick cap did not bind: no slow motion to test"
     emitted = int(rows[-1]["emitted"]) - int(rows[1]["emitted"])
     assert emitted / simulated == pytest.approx(Fountain.default_rate, rel=0.1)
+
+
+# -- every documented key works in the default (GGUI) window --------------------------------------
+XDOTOOL = {"space": "space", "esc": "Escape", "up": "Up", "down": "Down", "left": "Left", "right": "Right",
+           "[": "bracketleft", "]": "bracketright", "+": "plus", "-": "minus", ",": "comma", ".": "period"}
+
+
+def documented_keys(scene_cls) -> list:
+    """Every key the controls table (``--help``, README) documents, in order; mouse rows skipped."""
+    from scenes.app import COMMON_CONTROLS
+
+    keys = []
+    for spec, _ in COMMON_CONTROLS + tuple(scene_cls.controls):
+        for token in spec.split():
+            token = token[:-1] if len(token) > 1 and token.endswith(",") else token
+            if token in ("/", "or", "mouse", "LMB", "RMB", "MMB", "drag"):
+                continue
+            span = re.fullmatch(r"(\d)-(\d)", token)
+            keys += [str(d) for d in range(int(span[1]), int(span[2]) + 1)] if span else [token]
+    return keys
+
+
+def flips(column):
+    return lambda before, after: after[column] != before[column]
+
+
+def scaled(column, factor):
+    return lambda before, after: float(after[column]) == pytest.approx(float(before[column]) * factor, rel=1e-6)
+
+
+def stepped(column, step):
+    return lambda before, after: float(after[column]) == pytest.approx(float(before[column]) + step, abs=1e-6)
+
+
+def effects(name: str) -> dict:
+    """key -> check(row before, row after) of its documented effect; 'p' and 'esc' are checked apart."""
+    import taichi_quantum as tq
+    from scenes.charges import Charges
+
+    common = {"space": flips("paused"), "r": lambda b, a: int(a["resets"]) == int(b["resets"]) + 1,
+              "g": flips("gravity"), "i": flips("interpolated"), "h": flips("hud")}
+    if name == "fountain":
+        return common | {"down": scaled("rate", 1 / 1.5), "[": scaled("rate", 1 / 1.5), "up": scaled("rate", 1.5),
+                         "]": scaled("rate", 1.5), "c": flips("colour")}
+    damping = {"left": stepped("damping", -0.1), ",": stepped("damping", -0.1), "right": stepped("damping", 0.1),
+               ".": stepped("damping", 0.1)}
+    if name == "charges":
+        s = Charges.default_pointer_charge
+        charge = {k: (lambda q: lambda b, a: float(a["pointer_charge"]) == q)(q)
+                  for k, q in (("z", s), ("+", s), ("x", -s), ("-", -s), ("c", 0.0), ("0", 0.0))}
+        return common | charge | damping | {"w": flips("walls")}
+    names = list(tq.INTEGRATORS)
+    digits = {str(k + 1): (lambda n: lambda b, a: a["integrator"] == n)(n) for k, n in enumerate(names[:9])}
+    return common | damping | digits | {
+        "n": lambda b, a: a["integrator"] == names[(names.index(b["integrator"]) + 1) % len(names)],
+        "b": lambda b, a: a["integrator"] == names[(names.index(b["integrator"]) - 1) % len(names)],
+        "down": scaled("stiffness", 1 / 1.25), "[": scaled("stiffness", 1 / 1.25),
+        "up": scaled("stiffness", 1.25), "]": scaled("stiffness", 1.25)}
+
+
+@pytest.mark.parametrize("name", ["fountain", "charges", "springs"])
+def test_every_documented_key_works_in_the_ggui_window(display, tmp_path, name):
+    from scenes.catalog import SCENES
+
+    keys = documented_keys(SCENES[name])
+    checks = effects(name)
+    assert set(keys) - {"p", "esc"} <= set(checks), "a documented key has no effect to check"
+    win = Window(display, tmp_path, name, "--particles", "300" if name != "fountain" else "3000")
+    renderer_or_skip(win, "ggui")
+    try:
+        for key in keys:
+            if key == "esc":
+                continue
+            before = win.settle(2)
+            if name == "charges" and key in "zx+-c0" and checks[key](before, before):
+                win.key("x" if key in "z+c0" else "z")  # first a different charge, so the key must act
+                before = win.settle(2)
+            win.key(XDOTOOL.get(key, key))
+            after = win.settle(3)
+            if key == "p":
+                assert any(f.name.startswith(f"{name}_screenshot_") for f in tmp_path.iterdir()), "p saved no PNG"
+            else:
+                assert checks[key](before, after), f"key {key!r} had no effect: {before} -> {after}"
+    finally:
+        assert win.quit() == 0  # esc

@@ -316,6 +316,20 @@ def test_help_documents_every_option_and_control(name, capsys):
         assert key in text
 
 
+def test_docs_controls_tables_match_help():
+    """docs/gallery/README.md (the README's controls table) lists exactly the controls of --help."""
+    text = open(os.path.join(os.path.dirname(__file__), "..", "docs", "gallery", "README.md")).read()
+    sections = text.split("## Controls", 1)[1].split("\n### ")
+
+    def rows(section):
+        return [tuple(c.strip() for c in line.strip("|").split(" | ")) for line in section.splitlines()
+                if line.startswith("| ") and not line.startswith("| key |")]
+
+    assert rows(sections[0]) == list(app.COMMON_CONTROLS)
+    tables = {sec.splitlines()[0].strip(): rows(sec) for sec in sections[1:]}
+    assert tables == {cls.title: list(cls.controls) for cls in SCENES.values()}
+
+
 def test_cli_bad_flag_in_a_subprocess():
     env = dict(os.environ, PYTHONPATH=os.getcwd())
     r = subprocess.run([sys.executable, "-m", "scenes.charges", "--particles", "-3"], capture_output=True,
