@@ -214,118 +214,118 @@ class _SolverFields:
     0-d scalars rz = r.z, rr = r.r, bb = b.b, alpha, beta."""
 
 
+@ti.data_oriented
 class _CGKernels:
     """The three kernels of an implicit tick, specialised for one world's generators: ``setup``
     (right-hand side, preconditioner, first direction), ``iterate`` (one CG iteration; returns the
     relative residual) and ``apply`` (the velocity and position update)."""
 
     def __init__(self, state, generators: tuple, f: _SolverFields):
-        real, dim = state.real, state.dim
-        x, v, inv_mass, gravity = state.x, state.v, state.inv_mass, state.gravity
-        implicit = tuple(g for g in generators if hasattr(g, "jacobian_apply"))
+        self.state, self.f = state, f
+        self.real, self.dim = state.real, state.dim
+        self.generators = generators
+        self.implicit = tuple(g for g in generators if hasattr(g, "jacobian_apply"))
 
-        @ti.func
-        def stiffness_apply(i, dx: ti.template()):
-            """(K dx)_i over the implicit generators, at the positions of row 0."""
-            kp = ti.Vector.zero(real, dim)
-            for gen in ti.static(implicit):
-                kp += gen.jacobian_apply(i, dx, 0)
-            return kp
+    @ti.func
+    def stiffness_apply(self, i, dx: ti.template()):
+        """(K dx)_i over the implicit generators, at the positions of row 0."""
+        kp = ti.Vector.zero(self.real, self.dim)
+        for gen in ti.static(self.implicit):
+            kp += gen.jacobian_apply(i, dx, 0)
+        return kp
 
-        @ti.func
-        def block_sums(n):
-            """Deterministic sums of w_a and w_b: per block in index order, into part_a/part_b."""
-            for b in range((n + BLOCK - 1) // BLOCK):
-                sa = ti.cast(0.0, real)
-                sb = ti.cast(0.0, real)
-                for i in range(b * BLOCK, ti.min(n, (b + 1) * BLOCK)):
-                    sa += f.w_a[i]
-                    sb += f.w_b[i]
-                f.part_a[b] = sa
-                f.part_b[b] = sb
+    @ti.func
+    def block_sums(self, n):
+        """Deterministic sums of w_a and w_b: per block in index order, into part_a/part_b."""
+        for b in range((n + BLOCK - 1) // BLOCK):
+            sa = ti.cast(0.0, self.real)
+            sb = ti.cast(0.0, self.real)
+            for i in range(b * BLOCK, ti.min(n, (b + 1) * BLOCK)):
+                sa += self.f.w_a[i]
+                sb += self.f.w_b[i]
+            self.f.part_a[b] = sa
+            self.f.part_b[b] = sb
 
-        @ti.func
-        def total(n, part: ti.template()):
-            """Sum of the block sums in index order (call from a one-iteration loop: one thread)."""
-            s = ti.cast(0.0, real)
-            for b in range((n + BLOCK - 1) // BLOCK):
-                s += part[b]
-            return s
+    @ti.func
+    def total(self, n, part: ti.template()):
+        """Sum of the block sums in index order (call from a one-iteration loop: one thread)."""
+        s = ti.cast(0.0, self.real)
+        for b in range((n + BLOCK - 1) // BLOCK):
+            s += part[b]
+        return s
 
-        @ti.kernel
-        def setup(n: ti.i32, h: real) -> real:
-            """b = h (F0 + h K v0) (zero on fixed particles), dv = 0, r = b, z = p = P^-1 r; returns |b|."""
-            for i in range(n):
-                f.q[i] = v[0, i]
-                f.dv[i] = ti.Vector.zero(real, dim)
-            for i in range(n):
-                b = ti.Vector.zero(real, dim)
-                pinv = ti.Matrix.identity(real, dim)
-                if inv_mass[i] > 0:
-                    m = 1.0 / inv_mass[i]
-                    force = m * gravity[None]
-                    for gen in ti.static(generators):
-                        force += gen.force(i, x[0, i], v[0, i], 0)
-                    b = h * (force + h * stiffness_apply(i, f.q))
-                    diag = m * ti.Matrix.identity(real, dim)
-                    for gen in ti.static(implicit):
-                        diag -= h * h * gen.jacobian_diagonal(i, 0)
-                    pinv = diag.inverse()
-                z = pinv @ b
-                f.precond[i] = pinv
-                f.r[i] = b
-                f.z[i] = z
-                f.p[i] = z
-                f.w_a[i] = b.dot(z)
-                f.w_b[i] = b.dot(b)
-            block_sums(n)
-            for _ in range(1):
-                f.rz[None] = total(n, f.part_a)
-                f.bb[None] = total(n, f.part_b)
-                f.rr[None] = f.bb[None]
-            return ti.sqrt(f.bb[None])
+    @ti.kernel
+    def setup(self, n: ti.i32, h: float) -> float:
+        """b = h (F0 + h K v0) (zero on fixed particles), dv = 0, r = b, z = p = P^-1 r; returns |b|."""
+        for i in range(n):
+            self.f.q[i] = self.state.v[0, i]
+            self.f.dv[i] = ti.Vector.zero(self.real, self.dim)
+        for i in range(n):
+            b = ti.Vector.zero(self.real, self.dim)
+            pinv = ti.Matrix.identity(self.real, self.dim)
+            if self.state.inv_mass[i] > 0:
+                m = 1.0 / self.state.inv_mass[i]
+                force = m * self.state.gravity[None]
+                for gen in ti.static(self.generators):
+                    force += gen.force(i, self.state.x[0, i], self.state.v[0, i], 0)
+                b = h * (force + h * self.stiffness_apply(i, self.f.q))
+                diag = m * ti.Matrix.identity(self.real, self.dim)
+                for gen in ti.static(self.implicit):
+                    diag -= h * h * gen.jacobian_diagonal(i, 0)
+                pinv = diag.inverse()
+            z = pinv @ b
+            self.f.precond[i] = pinv
+            self.f.r[i] = b
+            self.f.z[i] = z
+            self.f.p[i] = z
+            self.f.w_a[i] = b.dot(z)
+            self.f.w_b[i] = b.dot(b)
+        self.block_sums(n)
+        for _ in range(1):
+            self.f.rz[None] = self.total(n, self.f.part_a)
+            self.f.bb[None] = self.total(n, self.f.part_b)
+            self.f.rr[None] = self.f.bb[None]
+        return ti.sqrt(self.f.bb[None])
 
-        @ti.kernel
-        def iterate(n: ti.i32, h2: real) -> real:
-            """One preconditioned CG iteration; returns |r| / |b| after it."""
-            for i in range(n):
-                ap = f.p[i]  # identity rows of fixed particles (p is zero there)
-                if inv_mass[i] > 0:
-                    ap = f.p[i] / inv_mass[i] - h2 * stiffness_apply(i, f.p)
-                f.q[i] = ap
-                f.w_a[i] = f.p[i].dot(ap)
-                f.w_b[i] = 0.0
-            block_sums(n)
-            for _ in range(1):
-                pq = total(n, f.part_a)
-                # p.Ap > 0 for p != 0 (A is SPD); otherwise stop moving and let the residual report it
-                f.alpha[None] = f.rz[None] / pq if pq > 0 else 0.0
-            for i in range(n):
-                alpha = f.alpha[None]
-                f.dv[i] += alpha * f.p[i]
-                r = f.r[i] - alpha * f.q[i]
-                z = f.precond[i] @ r
-                f.r[i] = r
-                f.z[i] = z
-                f.w_a[i] = r.dot(z)
-                f.w_b[i] = r.dot(r)
-            block_sums(n)
-            for _ in range(1):
-                rz = total(n, f.part_a)
-                f.beta[None] = rz / f.rz[None] if f.rz[None] > 0 else 0.0
-                f.rz[None] = rz
-                f.rr[None] = total(n, f.part_b)
-            for i in range(n):
-                f.p[i] = f.z[i] + f.beta[None] * f.p[i]
-            return ti.sqrt(f.rr[None] / f.bb[None])
+    @ti.kernel
+    def iterate(self, n: ti.i32, h2: float) -> float:
+        """One preconditioned CG iteration; returns |r| / |b| after it."""
+        for i in range(n):
+            ap = self.f.p[i]  # identity rows of fixed particles (p is zero there)
+            if self.state.inv_mass[i] > 0:
+                ap = self.f.p[i] / self.state.inv_mass[i] - h2 * self.stiffness_apply(i, self.f.p)
+            self.f.q[i] = ap
+            self.f.w_a[i] = self.f.p[i].dot(ap)
+            self.f.w_b[i] = 0.0
+        self.block_sums(n)
+        for _ in range(1):
+            pq = self.total(n, self.f.part_a)
+            # p.Ap > 0 for p != 0 (A is SPD); otherwise stop moving and let the residual report it
+            self.f.alpha[None] = self.f.rz[None] / pq if pq > 0 else 0.0
+        for i in range(n):
+            alpha = self.f.alpha[None]
+            self.f.dv[i] += alpha * self.f.p[i]
+            r = self.f.r[i] - alpha * self.f.q[i]
+            z = self.f.precond[i] @ r
+            self.f.r[i] = r
+            self.f.z[i] = z
+            self.f.w_a[i] = r.dot(z)
+            self.f.w_b[i] = r.dot(r)
+        self.block_sums(n)
+        for _ in range(1):
+            rz = self.total(n, self.f.part_a)
+            self.f.beta[None] = rz / self.f.rz[None] if self.f.rz[None] > 0 else 0.0
+            self.f.rz[None] = rz
+            self.f.rr[None] = self.total(n, self.f.part_b)
+        for i in range(n):
+            self.f.p[i] = self.f.z[i] + self.f.beta[None] * self.f.p[i]
+        return ti.sqrt(self.f.rr[None] / self.f.bb[None])
 
-        @ti.kernel
-        def apply(n: ti.i32, h: real, damp: real):
-            """v1 = v0 + dv, x += h v1, v = damp v1 (fixed particles stay)."""
-            for i in range(n):
-                if inv_mass[i] > 0:
-                    v1 = v[0, i] + f.dv[i]
-                    x[0, i] += h * v1
-                    v[0, i] = damp * v1
-
-        self.setup, self.iterate, self.apply = setup, iterate, apply
+    @ti.kernel
+    def apply(self, n: ti.i32, h: float, damp: float):
+        """v1 = v0 + dv, x += h v1, v = damp v1 (fixed particles stay)."""
+        for i in range(n):
+            if self.state.inv_mass[i] > 0:
+                v1 = self.state.v[0, i] + self.f.dv[i]
+                self.state.x[0, i] += h * v1
+                self.state.v[0, i] = damp * v1
