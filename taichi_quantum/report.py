@@ -234,8 +234,9 @@ def _stability_section(res) -> list[str]:
         rows.append([name] + cells)
     worst = max(amp, key=lambda r: abs(r["rel_error"]) if math.isfinite(r["rel_error"]) else math.inf)
     return ["## Stability", "", "### Amplification factor on the oscillator", "",
-            "Measured as exp(log(A_n / A_0) / n), A = sqrt(x^2 + (v/w)^2), over up to "
-            f"{res['cfg'].stability_ticks} steps (fewer where A left [1e-100, 1e100]), against THEORY.md. "
+            "Measured as exp(log(A_n / A_0) / n), A = sqrt(x^2 + (v/w)^2), over "
+            f"{res['cfg'].stability_ticks} steps (an oscillator whose A left [1e-20, 1e20] at a read-back was "
+            "rescaled to A = 1 and the factor kept: the system is linear), against THEORY.md. "
             f"Largest relative difference over all {len(amp)} points: {abs(worst['rel_error']):.2%} "
             f"({worst['integrator']} at z = {worst['z']:g}). Cells: measured / theory.", "",
             table(["integrator"] + [f"z = {z:g}" for z in show_z], rows), "",
@@ -332,9 +333,16 @@ def _findings(res) -> list[str]:
             per_tick[name] = float(np.median(long_runs))
     line = (f"- Wall time per tick on the {first} ({len(res['problems'][0].x0)} particles; per run of >= 256 ticks "
             "the fastest of its repeats, the median over those runs), in microseconds: " + ", ".join(f"{n} {1e6 * t:.0f}" for n, t in per_tick.items()) + ".")
-    if "euler" in per_tick and "rk4" in per_tick:
-        line += (f" RK4 evaluates the forces 4 times per tick and costs {per_tick['rk4'] / per_tick['euler']:.2f}x "
-                 "Euler's tick: the fixed cost of a tick (launching its kernel from Python) dominates.")
+    explicit = [n for n in per_tick if not REGISTRY[n].implicit]
+    if explicit:
+        most = max(explicit, key=lambda n: REGISTRY[n].force_evals)
+        least = min(explicit, key=lambda n: REGISTRY[n].force_evals)
+        evals = REGISTRY[most].force_evals / REGISTRY[least].force_evals
+        if evals > 1:
+            cost = per_tick[most] / per_tick[least]
+            line += (f" {most} evaluates the forces {evals:g}x as often per tick as {least} and costs {cost:.2f}x "
+                     f"its tick: " + ("the fixed cost of a tick (launching its kernel from Python) dominates."
+                                      if cost < evals / 2 else "the force evaluations dominate."))
     lines.append(line)
     for problem in res["problems"]:
         wins = [f for f in res["fastest"] if f["problem"] == problem.name and f["integrator"]]

@@ -1,12 +1,17 @@
-"""Small builders shared by the tests."""
+"""Small builders shared by the tests, and the integrator sets they are parametrised over.
+
+The sets are read from the registry (``taichi_quantum.integrators.REGISTRY``), never kept by hand:
+a new integrator class gets every test whose set it belongs to.
+"""
 import numpy as np
 
 import taichi_quantum as tq
+from taichi_quantum.integrators import REGISTRY
 
-
-#: The six explicit integrators of the core (the NumPy reference implements exactly these).
-EXPLICIT = ("euler", "semi_implicit_euler", "midpoint", "verlet", "leapfrog", "rk4")
-ORDER = {"euler": 1, "semi_implicit_euler": 1, "midpoint": 2, "verlet": 2, "leapfrog": 2, "rk4": 4}
+#: Every explicit integrator (the NumPy reference implements exactly these).
+EXPLICIT = tuple(name for name in tq.INTEGRATORS if not REGISTRY[name].implicit)
+#: The explicit symplectic ones: their energy error on the oscillator stays bounded.
+SYMPLECTIC = tuple(name for name in EXPLICIT if REGISTRY[name].symplectic)
 
 
 def oscillator(make_world, integrator: str, k: float = 1.0, m: float = 1.0, x0=(1.0, 0.0), v0=(0.0, 0.0),
@@ -18,10 +23,13 @@ def oscillator(make_world, integrator: str, k: float = 1.0, m: float = 1.0, x0=(
     return world, spring
 
 
-def random_world(make_world, rng, integrator: str, dim: int = 2, n: int = 12, damping: float = 1.0):
-    """A small world with every generator registered on random particles, and one fixed particle."""
-    world = make_world(capacity=n + 4, dim=dim, integrator=integrator, damping=damping,
-                       gravity=rng.uniform(-3, 3, dim))
+def random_world(make_world, rng, integrator: str, dim: int = 2, n: int = 12, damping: float = 1.0,
+                 spare: int = 4, **world_kwargs):
+    """A small world with every generator kind registered on random particles, gravity (random),
+    damping, and one fixed particle (the last, mass inf, at rest); ``spare`` unused slots of
+    capacity. ``world_kwargs`` go to the World (delta, max_ticks_per_frame, check_every, ...)."""
+    world = make_world(capacity=n + spare, dim=dim, integrator=integrator, damping=damping,
+                       gravity=rng.uniform(-3, 3, dim), **world_kwargs)
     masses = rng.uniform(0.5, 2.0, n)
     masses[-1] = np.inf
     velocities = rng.uniform(-1, 1, (n, dim))
@@ -34,8 +42,3 @@ def random_world(make_world, rng, integrator: str, dim: int = 2, n: int = 12, da
     world.add(tq.Magnetism(ids[4:], k=0.05, eps=1e-2))
     world.add(tq.FixedMagnetism(ids[:5], position=rng.uniform(-1, 1, dim), charge=-1.0, k=0.05, eps=1e-2))
     return world
-
-
-def fit_order(steps, errors) -> float:
-    """Slope of log(error) against log(step)."""
-    return float(np.polyfit(np.log(steps), np.log(errors), 1)[0])

@@ -5,12 +5,19 @@ import numpy as np
 import pytest
 
 import taichi_quantum as tq
+from taichi_quantum.integrators import REGISTRY
 
-from helpers import EXPLICIT, ORDER, oscillator
+from helpers import EXPLICIT, oscillator
 
 # error bound at the step used below, per order: loose enough for the method, tight enough to fail
 # for a wrong formula (a sign or factor error gives O(1) errors)
 TOL = {1: 2e-2, 2: 2e-4, 4: 1e-9}
+#: The explicit integrators of order 2 and more.
+SECOND_ORDER = tuple(name for name in EXPLICIT if REGISTRY[name].order >= 2)
+
+
+def tolerance(integrator: str) -> float:
+    return TOL[REGISTRY[integrator].order]
 
 
 @pytest.mark.parametrize("integrator", EXPLICIT)
@@ -24,13 +31,13 @@ def test_harmonic_oscillator(make_world, integrator):
     t = dt * steps
     x = x0 * math.cos(w * t) + v0 / w * math.sin(w * t)
     v = -x0 * w * math.sin(w * t) + v0 * math.cos(w * t)
-    tol = TOL[ORDER[integrator]]
+    tol = tolerance(integrator)
     assert world.positions()[0, 0] == pytest.approx(x, abs=tol)
     assert world.velocities()[0, 0] == pytest.approx(v, abs=tol * w)
     assert world.positions()[0, 1] == 0.0
 
 
-@pytest.mark.parametrize("integrator", ["rk4", "midpoint", "semi_implicit_euler"])
+@pytest.mark.parametrize("integrator", EXPLICIT)
 def test_linear_drag(make_world, integrator):
     m, k1, v0 = 2.0, 0.8, np.array([3.0, -1.0])
     world = make_world(capacity=1, integrator=integrator, gravity_enabled=False)
@@ -41,7 +48,7 @@ def test_linear_drag(make_world, integrator):
         world.tick(dt)
     t = dt * steps
     decay = math.exp(-k1 * t / m)
-    tol = TOL[ORDER[integrator]]
+    tol = tolerance(integrator)
     np.testing.assert_allclose(world.velocities()[0], v0 * decay, atol=tol)
     np.testing.assert_allclose(world.positions()[0], v0 * m / k1 * (1 - decay), atol=tol)
 
@@ -62,7 +69,7 @@ def test_quadratic_drag_along_a_line(make_world):
     np.testing.assert_allclose(world.positions()[0], distance * direction, atol=1e-10)
 
 
-@pytest.mark.parametrize("integrator", ["rk4", "midpoint"])
+@pytest.mark.parametrize("integrator", EXPLICIT)
 def test_linear_drag_with_gravity(make_world, integrator):
     m, k1, g = 0.7, 0.9, np.array([0.0, -9.81])
     v0, x0 = np.array([2.0, 4.0]), np.array([0.5, 1.0])
@@ -75,12 +82,12 @@ def test_linear_drag_with_gravity(make_world, integrator):
     t = dt * steps
     v_inf = m * g / k1
     decay = math.exp(-k1 * t / m)
-    tol = TOL[ORDER[integrator]]
+    tol = tolerance(integrator)
     np.testing.assert_allclose(world.velocities()[0], v_inf + (v0 - v_inf) * decay, atol=tol)
     np.testing.assert_allclose(world.positions()[0], x0 + v_inf * t + (v0 - v_inf) * m / k1 * (1 - decay), atol=tol)
 
 
-@pytest.mark.parametrize("integrator", ["rk4", "verlet", "leapfrog", "midpoint"])
+@pytest.mark.parametrize("integrator", SECOND_ORDER)
 def test_circular_orbit_around_fixed_charge(make_world, integrator):
     big_k, q, big_q, m, r, eps = 2.0, -1.0, 1.5, 0.8, 1.2, 1e-2
     speed = math.sqrt(big_k * abs(q * big_q) * r / (m * (r * r + eps)))
@@ -96,7 +103,7 @@ def test_circular_orbit_around_fixed_charge(make_world, integrator):
         radii.append(np.linalg.norm(world.positions()[0]))
     t = dt * steps
     expected = r * np.array([math.cos(omega * t), math.sin(omega * t)])
-    tol = TOL[ORDER[integrator]]
+    tol = tolerance(integrator)
     np.testing.assert_allclose(world.positions()[0], expected, atol=tol * 5)
     assert max(abs(np.array(radii) - r)) < tol * 5
 
@@ -113,12 +120,13 @@ def test_free_fall(make_world, integrator):
     t = h * steps
     exact = x0 + v0 * t + g * t * t / 2
     x = world.positions()[0]
-    if integrator == "semi_implicit_euler":
-        np.testing.assert_allclose(x - exact, g * h * t / 2, atol=1e-12)
-    elif integrator == "euler":
-        np.testing.assert_allclose(x - exact, -g * h * t / 2, atol=1e-12)
-    else:  # every method of order >= 2 integrates a constant acceleration exactly
+    scheme = REGISTRY[integrator]
+    if scheme.order >= 2:  # every method of order >= 2 integrates a constant acceleration exactly
         np.testing.assert_allclose(x, exact, atol=1e-12)
+    elif scheme.symplectic:  # semi-implicit Euler kicks first: one step's velocity ahead
+        np.testing.assert_allclose(x - exact, g * h * t / 2, atol=1e-12)
+    else:  # explicit Euler drifts first: one step's velocity behind
+        np.testing.assert_allclose(x - exact, -g * h * t / 2, atol=1e-12)
     np.testing.assert_allclose(world.velocities()[0], v0 + g * t, atol=1e-12)
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import taichi_quantum as tq
+from taichi_quantum.builders import sheet_positions, sheet_springs
 
 from helpers import EXPLICIT
 
@@ -19,15 +20,12 @@ def _grid_world(make_world, integrator, delta=1 / 240):
     """A 12x12 spring grid with charges and drag: every generator, coupled forces, 144 particles."""
     side = 12
     world = make_world(capacity=side * side, integrator=integrator, delta=delta, damping=0.8)
-    gx, gy = np.meshgrid(np.arange(side), np.arange(side))
-    x = np.stack([gx.ravel(), gy.ravel()], axis=1) * 0.1
+    x = sheet_positions(side, side, spacing=0.1, down=False)
     rng = np.random.default_rng(7)
     ids = world.add_particles(x + rng.uniform(-0.02, 0.02, x.shape), charges=rng.choice([-1.0, 1.0], len(x)))
-    index = np.arange(side * side).reshape(side, side)
-    pairs = np.concatenate([np.stack([index[:, :-1].ravel(), index[:, 1:].ravel()], 1),
-                            np.stack([index[:-1].ravel(), index[1:].ravel()], 1)])
-    world.add(tq.Spring(pairs, stiffness=300.0, rest_length=0.1))
-    world.add(tq.FixedSpring(index[-1], anchors=x[index[-1]], stiffness=500.0))
+    top = ids[-side:]  # the last row
+    world.add(tq.Spring(sheet_springs(side, shear=False), stiffness=300.0, rest_length=0.1))
+    world.add(tq.FixedSpring(top, anchors=x[top], stiffness=500.0))
     world.add(tq.Magnetism(ids, k=1e-4, eps=1e-3))
     world.add(tq.Drag(ids, k1=0.01, k2=0.001))
     return world
@@ -79,7 +77,7 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("integrator", ["rk4", "verlet"])
+@pytest.mark.parametrize("integrator", EXPLICIT)
 def test_thread_count_does_not_change_bits(integrator):
     script = SCRIPT.format(root=str(ROOT), tests=str(ROOT / "tests"))
     out = [subprocess.run([sys.executable, "-c", script, str(threads), integrator], capture_output=True,

@@ -7,7 +7,7 @@ import pytest
 
 import taichi_quantum as tq
 
-from helpers import EXPLICIT, oscillator
+from helpers import EXPLICIT, SYMPLECTIC, oscillator
 
 
 def _network(make_world, integrator, rng, damping=1.0, drag=False):
@@ -68,7 +68,7 @@ def test_rk4_conserves_energy_at_small_steps(make_world, rng):
     assert abs(world.energy()["total"] - e0) < 1e-9 * abs(e0)
 
 
-@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "verlet", "leapfrog"])
+@pytest.mark.parametrize("integrator", SYMPLECTIC)
 def test_symplectic_energy_error_stays_bounded(make_world, integrator):
     """Over 20,000 steps (about 300 periods) the energy error oscillates without drifting."""
     world, _ = oscillator(make_world, integrator)
@@ -93,7 +93,7 @@ def test_explicit_euler_gains_energy(make_world):
     assert world.energy()["total"] / e0 == pytest.approx((1 + 0.01 ** 2) ** 1000, rel=1e-9)
 
 
-@pytest.mark.parametrize("integrator", ["rk4", "midpoint", "semi_implicit_euler"])
+@pytest.mark.parametrize("integrator", EXPLICIT)
 def test_drag_and_damping_remove_energy(make_world, rng, integrator):
     world = _network(make_world, integrator, rng, damping=0.5, drag=True)
     energies = [world.energy()["total"]]

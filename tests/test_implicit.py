@@ -17,22 +17,19 @@ import pytest
 import taichi as ti
 
 import taichi_quantum as tq
-from taichi_quantum.implicit import ConvergenceWarning, SolverNotConverged
+from taichi_quantum import ConvergenceWarning, SolverNotConverged
+from taichi_quantum.builders import sheet_positions, sheet_springs
+
+from helpers import EXPLICIT
 
 ROOT = Path(__file__).resolve().parents[1]
-EXPLICIT = tuple(name for name in tq.INTEGRATORS if name != "implicit_euler")
 G = 9.81
 
 
 def hanging_grid(side: int, spacing: float = 0.1):
-    """Positions, structural spring pairs and masses (top row fixed) of a side x side grid."""
-    row, col = np.divmod(np.arange(side * side), side)
-    positions = np.stack([col * spacing, -row * spacing], axis=1).astype(float)
-    idx = np.arange(side * side).reshape(side, side)
-    pairs = np.concatenate([np.stack([idx[:, :-1].ravel(), idx[:, 1:].ravel()], 1),
-                            np.stack([idx[:-1, :].ravel(), idx[1:, :].ravel()], 1)])
-    masses = np.where(row == 0, math.inf, 1.0)
-    return positions, pairs, masses
+    """Positions, structural spring pairs and masses (top row fixed) of a side x side sheet."""
+    masses = np.where(np.arange(side * side) < side, math.inf, 1.0)
+    return sheet_positions(side, side, spacing), sheet_springs(side, shear=False), masses
 
 
 def exact_sag_y(side: int, spacing: float, k_per_mass: float) -> np.ndarray:

@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import taichi_quantum as tq
-from taichi_quantum.stability import STABILITY_LIMIT
+from taichi_quantum.integrators import REGISTRY
 
 N = 8
 PAIRS = np.array([[i, i + 1] for i in range(N - 1)] + [[0, 4], [2, 6]])
@@ -83,7 +83,7 @@ def stable_dt(p) -> float:
                                                                   if i in ENDS else 0)
         k += 2 * p["k_mag"] * abs(p["q"][i]) * (np.abs(p["q"]).sum() + abs(p["pointer_q"])) / p["eps"] ** 1.5
         w2 = max(w2, k / p["m"][i])
-    z = 0.5 * min(STABILITY_LIMIT[p["integrator"]], 2.0) or 0.05  # euler, midpoint: slow growth only
+    z = 0.5 * min(REGISTRY[p["integrator"]].stability_limit, 2.0) or 0.05  # limit 0: slow growth only
     g = float(np.linalg.norm(p["gravity"]))
     drag = float(np.max((p["k1"] + 2 * p["k2"] * 3.0 + 2 * np.sqrt(p["k2"] * p["m"] * g)) / p["m"]))
     return min(z / math.sqrt(w2) if w2 else 0.05, 0.5 / drag if drag else 0.05, 0.05)
@@ -125,7 +125,7 @@ def test_random_worlds_stay_finite_at_stable_steps(shared, p):
 @given(p=physics(conservative=True))
 def test_internal_forces_conserve_momentum(shared, p):
     apply(shared, p)
-    if p["integrator"] == "implicit_euler":
+    if REGISTRY[p["integrator"]].implicit:
         shared.world.solver.tolerance = 1e-12  # CG leaves a residual; momentum holds up to it
     p0 = shared.world.momentum()
     scale = float(np.sum(np.abs(p["v"]) * p["m"][:, None])) + 1.0

@@ -3,9 +3,16 @@ import numpy as np
 import pytest
 
 import taichi_quantum as tq
+from taichi_quantum import reference
 from taichi_quantum.reference import Reference
 
 from helpers import EXPLICIT, random_world
+
+
+def test_the_reference_implements_every_explicit_integrator():
+    """The oracle's table names exactly the registry's explicit integrators, so the comparison
+    below covers each of them."""
+    assert sorted(reference.INTEGRATORS) == sorted(EXPLICIT)
 
 
 @pytest.mark.parametrize("dim", [2, 3])

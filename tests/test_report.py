@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 import taichi_quantum as tq
+from taichi_quantum.builders import highest_frequency
 from taichi_quantum.integrators import REGISTRY
 from taichi_quantum.studies.accuracy import fit_order
-from taichi_quantum.studies.stability import highest_frequency, predicted_z
+from taichi_quantum.studies.stability import predicted_z
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,7 +63,7 @@ def test_amplification_matches_theory(quick_report):
     rows = _read(quick_report / "stability.csv")
     assert {r["integrator"] for r in rows} == set(tq.INTEGRATORS)
     for r in rows:
-        assert float(r["theory"]) == pytest.approx(tq.amplification(r["integrator"], float(r["z"])), rel=1e-5)
+        assert float(r["theory"]) == pytest.approx(REGISTRY[r["integrator"]].amplification(float(r["z"])), rel=1e-5)
         assert float(r["measured"]) == pytest.approx(float(r["theory"]), rel=0.01), r
 
 

@@ -1,6 +1,5 @@
 """Snapshots: world.save / tq.World.load restore everything, continue bitwise, reject bad files."""
 import json
-import math
 import os
 import zipfile
 
@@ -10,23 +9,14 @@ import pytest
 import taichi_quantum as tq
 from taichi_quantum import snapshot
 
+from helpers import random_world
 
-def build(make_world, integrator: str, dim: int = 2, n: int = 10):
-    """A small world with every generator kind, gravity, damping and one fixed particle."""
-    rng = np.random.default_rng(7)
-    world = make_world(capacity=n + 3, dim=dim, integrator=integrator, damping=0.7, delta=1 / 120,
-                       max_ticks_per_frame=5, check_every=7, gravity=rng.uniform(-3, 3, dim))
-    masses = rng.uniform(0.5, 2.0, n)
-    masses[-1] = math.inf
-    v = rng.uniform(-1, 1, (n, dim))
-    v[-1] = 0.0
-    ids = world.add_particles(rng.uniform(-1, 1, (n, dim)), v, masses=masses, charges=rng.uniform(-1, 1, n))
-    world.add(tq.Drag(ids[:5], k1=rng.uniform(0, 0.3, 5), k2=0.1))
-    world.add(tq.Spring(np.array([[0, 1], [1, 2], [3, 4], [4, n - 1]]), stiffness=rng.uniform(1, 20, 4)))
-    world.add(tq.FixedSpring(ids[5:8], anchors=rng.uniform(-1, 1, (3, dim)), stiffness=3.0, rest_length=0.2))
-    world.add(tq.Magnetism(ids[3:], k=0.05, eps=1e-2))
-    world.add(tq.FixedMagnetism(ids[:4], position=rng.uniform(-1, 1, dim), charge=-1.0, k=0.05, eps=1e-2))
-    return world
+
+def build(make_world, integrator: str, dim: int = 2):
+    """helpers.random_world (every generator kind, gravity, damping, one fixed particle, spare
+    capacity) with a clock and a divergence check of its own for the snapshot to carry."""
+    return random_world(make_world, np.random.default_rng(7), integrator, dim=dim, n=10, damping=0.7, spare=3,
+                        delta=1 / 120, max_ticks_per_frame=5, check_every=7)
 
 
 def advance(world, frames: int = 6) -> None:
@@ -269,7 +259,7 @@ def test_inconsistent_arrays_are_rejected(good, tmp_path):
         ({"inv_mass": -members["inv_mass"] - 1}, "inv_mass"),
         ({"charge": np.full(n, np.nan)}, "charge"),
         ({"gen0.ids": np.array([0, n + 5])}, "outside"),
-        ({"gen1.stiffness": -np.ones(4)}, "stiffness"),
+        ({"gen1.stiffness": -np.ones_like(members["gen1.stiffness"])}, "stiffness"),
         ({"gen1.pairs": np.array([[0, 0]])}, "itself"),
     ]
     for i, (arrays, match) in enumerate(cases):

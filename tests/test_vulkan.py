@@ -15,7 +15,7 @@ import taichi as ti
 import taichi_quantum as tq
 from taichi_quantum.reference import Reference
 
-from helpers import EXPLICIT
+from helpers import EXPLICIT, random_world
 
 pytestmark = pytest.mark.vulkan
 
@@ -50,27 +50,11 @@ def vulkan(request):
         tq.init(arch="cpu", precision="f64")
 
 
-def random_world(make_world, rng, integrator: str, n: int = 12):
-    """A small world with every generator on random particles, one particle fixed (mass inf)."""
-    world = make_world(capacity=n, integrator=integrator, damping=0.6, gravity=rng.uniform(-3, 3, 2))
-    masses = rng.uniform(0.5, 2.0, n)
-    masses[-1] = np.inf
-    velocities = rng.uniform(-1, 1, (n, 2))
-    velocities[-1] = 0.0
-    ids = world.add_particles(rng.uniform(-1, 1, (n, 2)), velocities, masses=masses, charges=rng.uniform(-1, 1, n))
-    world.add(tq.Drag(ids[:6], k1=rng.uniform(0, 0.3, 6), k2=0.1))
-    world.add(tq.Spring(np.array([[0, 1], [1, 2], [3, 4], [2, 5], [4, n - 1]]), stiffness=rng.uniform(1, 20, 5)))
-    world.add(tq.FixedSpring(ids[6:9], anchors=rng.uniform(-1, 1, (3, 2)), stiffness=3.0, rest_length=0.2))
-    world.add(tq.Magnetism(ids[4:], k=0.05, eps=1e-2))
-    world.add(tq.FixedMagnetism(ids[:5], position=rng.uniform(-1, 1, 2), charge=-1.0, k=0.05, eps=1e-2))
-    return world
-
-
 @pytest.mark.parametrize("integrator", EXPLICIT)
 def test_random_world_matches_reference(vulkan, make_world, rng, integrator):
     """Every generator against the NumPy oracle (FixedSpring's layout and the Coulomb energy's atan
     were once broken in f64 on Vulkan: see SLOT_ALIGN in state.py and atan_positive in forces.py)."""
-    check_against_reference(random_world(make_world, rng, integrator), vulkan)
+    check_against_reference(random_world(make_world, rng, integrator, damping=0.6), vulkan)
 
 
 def check_against_reference(world, precision: str) -> None:
@@ -87,7 +71,7 @@ def check_against_reference(world, precision: str) -> None:
 
 def test_energy_and_divergence_check_with_magnetism(vulkan, make_world, rng):
     """energy() (and so the divergence check's energy reference) compiles and agrees on Vulkan."""
-    world = random_world(make_world, rng, "rk4")
+    world = random_world(make_world, rng, "rk4", damping=0.6)
     world.energy_growth_limit = 1e6
     ref = Reference.from_world(world)
     for key, value in world.energy().items():
@@ -98,7 +82,7 @@ def test_energy_and_divergence_check_with_magnetism(vulkan, make_world, rng):
 
 def test_bitwise_determinism(vulkan, make_world):
     def run():
-        world = random_world(make_world, np.random.default_rng(5), "rk4")
+        world = random_world(make_world, np.random.default_rng(5), "rk4", damping=0.6)
         for _ in range(30):
             world.simulate(1 / 60)
         return world.positions().tobytes() + world.velocities().tobytes() + world.render_positions().tobytes()
@@ -153,7 +137,7 @@ def test_divergence_is_detected(vulkan, make_world):
 
 
 def test_snapshot_continues_bitwise(vulkan, make_world, rng, tmp_path):
-    world = random_world(make_world, rng, "leapfrog")
+    world = random_world(make_world, rng, "leapfrog", damping=0.6)
     for _ in range(5):
         world.simulate(1 / 60)
     world.save(tmp_path / "s.npz")

@@ -9,7 +9,7 @@ import pytest
 
 import taichi_quantum as tq
 
-from helpers import EXPLICIT, oscillator
+from helpers import oscillator
 
 
 def test_simulate_runs_whole_ticks_and_interpolates(make_world):

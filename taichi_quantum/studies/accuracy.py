@@ -79,6 +79,11 @@ def run_problem(problem, integrators, cfg, progress, precision: str) -> list[dic
     return rows
 
 
+def convergence_order(steps, errors) -> float:
+    """Least-squares slope of log(error) against log(step): the observed convergence order."""
+    return float(np.polyfit(np.log(steps), np.log(errors), 1)[0])
+
+
 def fit_order(points: list[tuple[float, float]], precision: str, lower: float | None = None) -> tuple[float, int]:
     """Least-squares slope of log(error) against log(dt) over the FIT_POINTS smallest steps whose
     errors lie inside the fit window (the most asymptotic ones; ``lower`` raises the window's floor,
@@ -88,9 +93,8 @@ def fit_order(points: list[tuple[float, float]], precision: str, lower: float | 
     use = sorted((dt, err) for dt, err in points if lo <= err <= hi and math.isfinite(err))[:FIT_POINTS]
     if len(use) < 3:
         return math.nan, len(use)
-    logs = np.log(np.array(use))
-    slope = np.polyfit(logs[:, 0], logs[:, 1], 1)[0]
-    return float(slope), len(use)
+    steps, errors = zip(*use)
+    return convergence_order(steps, errors), len(use)
 
 
 def fit_orders(rows: list[dict], problems) -> list[dict]:

@@ -49,6 +49,6 @@ FULL = StudyConfig(name="full", particles=256, network_side=6, cluster_size=12, 
 
 QUICK = StudyConfig(name="quick", particles=32, network_side=0, cluster_size=0, min_steps=8, levels=7,
                     repeats=1, max_run_seconds=0.5, stability_ticks=2000, stiff_ticks=200, stiff_sweep_decades=1.0,
-                    stiff_bisections=2, extreme_ticks=120, extreme_integrators=("semi_implicit_euler", "rk4"),
+                    stiff_bisections=2, extreme_ticks=120, extreme_integrators=None,
                     extreme_cases=("zero_spring_rest", "big_dt"), long_ticks=500, long_seconds=5.0,
                     f32_problems=("oscillator",))

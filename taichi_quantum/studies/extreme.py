@@ -15,9 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 import taichi_quantum as tq
-
-TICK = 1 / 240  # s, the engine's default delta
-GRAVITY = (0.0, -9.81)
+from taichi_quantum.builders import GRAVITY, TICK, oscillator_bank
+from taichi_quantum.integrators import REGISTRY
 
 
 @dataclass
@@ -25,7 +24,7 @@ class Case:
     """``setup(world)`` adds particles and generators and returns (x0, v0); ``check(world, x0, v0,
     t)`` says in words how the end state compares with the physics and whether that is right (None:
     nothing to compare). diverges: which integrators should blow up (and be caught by the engine):
-    "" none, "explicit" all but implicit Euler, "all" every one."""
+    "" none, "explicit" the explicit ones (not the implicit), "all" every one."""
 
     key: str
     name: str
@@ -38,7 +37,7 @@ class Case:
     diverges: str = ""
 
     def should_diverge(self, integrator: str) -> bool:
-        return self.diverges == "all" or (self.diverges == "explicit" and integrator != "implicit_euler")
+        return self.diverges == "all" or (self.diverges == "explicit" and not REGISTRY[integrator].implicit)
 
 
 def _max_move(world, x0, _v0, _t):
@@ -253,9 +252,8 @@ def long_run_study(integrators, ticks: int, max_seconds: float, progress,
     e0 = 0.5 * w * w  # unit mass, |x0| = 1, v0 = 0
     summary, series = [], []
     every = max(1, ticks // samples)
-    with tq.World(capacity=count, dim=2, gravity_enabled=False, check_every=0) as world:
-        ids = world.add_particles(x0)
-        world.add(tq.FixedSpring(ids, anchors=np.zeros((count, 2)), stiffness=w * w, rest_length=0.0))
+    world, ids = oscillator_bank(w, x0=(1.0, 0.0), check_every=0)
+    with world:
         for name in integrators:
             world.integrator = name
             world.respawn(ids, x0)
@@ -281,7 +279,7 @@ def long_run_study(integrators, ticks: int, max_seconds: float, progress,
                                        "deviation": float(deviation[i])})
             seconds = time.perf_counter() - start
             for i in range(count):
-                amp = tq.amplification(name, float(z[i]))
+                amp = REGISTRY[name].amplification(float(z[i]))
                 log_growth = 2 * done * math.log(amp)
                 theory = math.expm1(log_growth) if log_growth < 700 else math.inf
                 summary.append({"integrator": name, "z": float(z[i]), "ticks": done,

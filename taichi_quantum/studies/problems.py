@@ -20,9 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import taichi_quantum as tq
+from taichi_quantum.builders import GRAVITY, sheet_positions, sheet_springs
 from taichi_quantum.reference import Reference
-
-GRAVITY = (0.0, -9.81)
 
 
 @dataclass
@@ -137,25 +136,13 @@ def orbit(count: int, rng: np.random.Generator) -> Problem:
                    build, exact)
 
 
-def sheet_springs(side: int) -> tuple[np.ndarray, np.ndarray]:
-    """Particle ``index`` (side, side) of a row-major sheet and its structural and shear spring
-    ``pairs`` (M, 2): right and down neighbours and both diagonals of every cell."""
-    index = np.arange(side * side).reshape(side, side)
-    pairs = [(index[i, j], index[i, j + 1]) for i in range(side) for j in range(side - 1)]
-    pairs += [(index[i, j], index[i + 1, j]) for i in range(side - 1) for j in range(side)]
-    pairs += [(index[i, j], index[i + 1, j + 1]) for i in range(side - 1) for j in range(side - 1)]
-    pairs += [(index[i, j + 1], index[i + 1, j]) for i in range(side - 1) for j in range(side - 1)]
-    return index, np.array(pairs)
-
-
 def network(side: int, rng: np.random.Generator) -> Problem:
     """A side x side sheet with structural and shear springs, its top row fixed, under gravity."""
-    gx, gy = np.meshgrid(np.arange(side, dtype=float), -np.arange(side, dtype=float))
-    rest_pos = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    index, pairs = sheet_springs(side)
+    rest_pos = sheet_positions(side, side)
+    pairs = sheet_springs(side)
     rest = np.linalg.norm(rest_pos[pairs[:, 0]] - rest_pos[pairs[:, 1]], axis=1)
     stiffness = rng.uniform(20.0, 40.0, len(pairs))
-    fixed = index[0]
+    fixed = np.arange(side)  # the top row
     masses = np.ones(side * side)
     masses[fixed] = math.inf
     # Released from a sheared, stretched shape: large, nonlinear motion.

@@ -9,18 +9,21 @@ import warnings
 import numpy as np
 
 import taichi_quantum as tq
-
-from .problems import sheet_springs
+from taichi_quantum.builders import TICK, highest_frequency, oscillator_bank, sheet_positions, sheet_springs
+from taichi_quantum.integrators import REGISTRY
 
 #: z = w h of the amplification study (one oscillator per z, all in one world).
 Z_VALUES = tuple(round(0.1 * i, 10) for i in range(1, 31))
 STEP = 0.01  # s; the stiffness of oscillator i is (z_i / STEP)^2 with unit mass
-#: The measurement stops for an oscillator once |log A| passes this (A ~ 1e100 or 1e-100), far from
-#: overflow and underflow of A^2 in float64.
+#: An oscillator whose A leaves [1e-20, 1e20] at a read-back is rescaled to A = 1 (x and v divided by
+#: A: the system is linear, so the run goes on along the same direction and A_n / A_0 is the product of
+#: the factors). Between read-backs A grows at most 1e40 here (Forest-Ruth: 94 per step at z = 3).
+RESCALE_LOG = 20 * math.log(10)
+#: The measurement stops for an oscillator once |log A| passes this at a read-back anyway (A ~ 1e100
+#: or 1e-100, far from overflow and underflow of A^2 in float64), or A is not finite.
 LOG_LIMIT = 100 * math.log(10)
 #: The stiffness sweep calls a run unstable when the energy passes this multiple of its start value.
 ENERGY_GROWTH = 1e3
-TICK = 1 / 240  # s, the engine's default delta
 #: Integrators with no stability limit are swept over this fraction of the ticks (at least 10): each
 #: of their ticks is a CG solve (~1 ms per iteration here, ~25 iterations at the stiff end), and a
 #: method that damps every mode has nothing to grow over a long run.
@@ -36,21 +39,22 @@ def _log_amplitude(world, w: np.ndarray) -> np.ndarray:
 
 def amplification_study(integrators, cfg, progress) -> list[dict]:
     """Rows ``integrator, z, measured, theory, steps, rel_error``: measured is exp(log(A_n/A_0)/n)
-    over ``cfg.stability_ticks`` steps, or over fewer where A left [1e-100, 1e100] earlier."""
+    over ``cfg.stability_ticks`` steps (rescaling as RESCALE_LOG says), or over fewer where A stopped
+    being measurable (LOG_LIMIT) earlier."""
     z = np.array(Z_VALUES)
     w = z / STEP
     count = len(z)
     x0 = np.tile([1.0, 0.0], (count, 1))  # A_0 = 1
     rows = []
-    every = 20  # ticks between read-backs (A passes 1e100 after >= 120 steps for every z here)
-    with tq.World(capacity=count, dim=2, gravity_enabled=False, check_every=0) as world:
-        ids = world.add_particles(x0)
-        world.add(tq.FixedSpring(ids, anchors=np.zeros((count, 2)), stiffness=w * w, rest_length=0.0))
+    every = 20  # ticks between read-backs
+    world, ids = oscillator_bank(w, x0=(1.0, 0.0), check_every=0)
+    with world:
         for name in integrators:
             world.integrator = name
             world.respawn(ids, x0)
             steps_kept = np.zeros(count, dtype=int)
-            log_kept = np.zeros(count)
+            log_kept = np.zeros(count)  # log(A / A_0) at steps_kept
+            log_scale = np.zeros(count)  # log of the factors divided out so far
             active = np.ones(count, dtype=bool)
             for chunk in range(cfg.stability_ticks // every):
                 for _ in range(every):
@@ -58,12 +62,18 @@ def amplification_study(integrators, cfg, progress) -> list[dict]:
                 log_a = _log_amplitude(world, w)
                 good = active & np.isfinite(log_a) & (np.abs(log_a) <= LOG_LIMIT)
                 steps_kept[good] = (chunk + 1) * every
-                log_kept[good] = log_a[good]
+                log_kept[good] = log_scale[good] + log_a[good]
                 active &= good
                 if not active.any():
                     break
+                rescale = active & (np.abs(log_a) > RESCALE_LOG)
+                if rescale.any():
+                    factor = np.exp(-log_a[rescale])[:, None]
+                    world.respawn(ids[rescale], world.positions()[rescale] * factor,
+                                  world.velocities()[rescale] * factor)
+                    log_scale[rescale] += log_a[rescale]
             for i in range(count):
-                theory = tq.amplification(name, float(z[i]))
+                theory = REGISTRY[name].amplification(float(z[i]))
                 measured = math.exp(log_kept[i] / steps_kept[i]) if steps_kept[i] else math.nan
                 rows.append({"integrator": name, "z": float(z[i]), "measured": measured, "theory": theory,
                              "steps": int(steps_kept[i]), "rel_error": measured / theory - 1})
@@ -72,11 +82,11 @@ def amplification_study(integrators, cfg, progress) -> list[dict]:
 
 
 def _grid(side: int, rng: np.random.Generator):
-    """A side x side grid with structural and shear springs, its left column fixed."""
-    gx, gy = np.meshgrid(np.arange(side, dtype=float), np.arange(side, dtype=float))
-    rest_pos = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    index, pairs = sheet_springs(side)
-    fixed = index[:, 0]
+    """A side x side sheet (rows going up) with structural and shear springs, its left column fixed,
+    displaced 1% at random: (rest positions, pairs, masses, start positions)."""
+    rest_pos = sheet_positions(side, side, down=False)
+    pairs = sheet_springs(side)
+    fixed = np.arange(0, side * side, side)
     masses = np.ones(side * side)
     masses[fixed] = math.inf
     x0 = rest_pos + rng.uniform(-0.01, 0.01, rest_pos.shape)  # small: the linear theory applies
@@ -84,28 +94,11 @@ def _grid(side: int, rng: np.random.Generator):
     return rest_pos, pairs, masses, x0
 
 
-def highest_frequency(rest_pos: np.ndarray, pairs: np.ndarray, masses: np.ndarray, stiffness: float = 1.0) -> float:
-    """Highest normal-mode angular frequency (rad/s) of the network linearised at rest: the
-    stiffness matrix has the block k u u^T per spring (unit direction u; the transverse term
-    vanishes at rest length), restricted to the movable particles."""
-    n, dim = rest_pos.shape
-    big_k = np.zeros((n * dim, n * dim))
-    for a, b in pairs:
-        u = rest_pos[a] - rest_pos[b]
-        block = stiffness * np.outer(u, u) / u.dot(u)
-        for p, q, sign in ((a, a, 1), (b, b, 1), (a, b, -1), (b, a, -1)):
-            big_k[p * dim:(p + 1) * dim, q * dim:(q + 1) * dim] += sign * block
-    movable = np.repeat(np.isfinite(masses), dim)
-    inv_sqrt_m = 1 / np.sqrt(np.repeat(masses, dim)[movable])
-    reduced = big_k[np.ix_(movable, movable)] * np.outer(inv_sqrt_m, inv_sqrt_m)
-    return float(math.sqrt(np.linalg.eigvalsh(reduced).max()))
-
-
 def predicted_z(name: str, ticks: int) -> float:
     """Largest z whose energy growth over ``ticks`` steps, amplification(z)^(2 ticks), stays within
     ENERGY_GROWTH (the sweep's criterion applied to the highest mode); inf if none fails up to 100."""
     def ok(z):
-        return 2 * ticks * math.log(tq.amplification(name, z)) <= math.log(ENERGY_GROWTH)
+        return 2 * ticks * math.log(REGISTRY[name].amplification(z)) <= math.log(ENERGY_GROWTH)
     lo, hi = 0.0, 100.0
     if ok(hi):
         return math.inf
@@ -147,7 +140,7 @@ def stiffness_study(integrators, cfg, progress, side: int = 5, seed: int = 7) ->
 
         for name in integrators:
             world.integrator = name
-            limit = tq.STABILITY_LIMIT[name]
+            limit = REGISTRY[name].stability_limit
             ticks = cfg.stiff_ticks if math.isfinite(limit) else max(10, int(cfg.stiff_ticks * UNCONDITIONAL_TICK_FRACTION))
             failures = world.solver.failures
             last_ok, first_bad = None, None
