@@ -26,7 +26,6 @@ Parameters a user changes at run time are :class:`Parameter` descriptors: declar
 the copy-out getter and the check-then-write setter, and lives in a field, so setting it never
 recompiles a kernel.
 """
-from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Callable
@@ -117,6 +116,10 @@ class ForceGenerator:
     #: such forces need all positions of a stage to be final before anyone moves.
     coupled = False
 
+    #: True when the force depends on the particle's velocity (drag): integrators that need the
+    #: velocity at the positions' time (Forest-Ruth's symmetric kicks) then iterate for it.
+    velocity_dependent = False
+
     #: The constructor's parameters as the snapshot stores them: (name, kind), kind ``"ids"``
     #: (an int64 array), ``"array"`` (float64) or ``"scalar"`` (a float).
     snapshot_fields: tuple = ()
@@ -200,7 +203,7 @@ class ForceGenerator:
         return 0.0
 
     @ti.func
-    def prepare(self, s, serial):
+    def prepare(self, s, serial: ti.template()):
         """Evaluate what the entries share at stage row ``s`` (nothing here; see the module docstring).
         ``serial``: run the loop on the launching thread (``Stages.serial``)."""
         pass

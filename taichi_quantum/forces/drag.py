@@ -16,6 +16,7 @@ class Drag(ForceGenerator):
     ``-(k1 + k2 |v|) v``, which is exactly zero (never NaN) at zero velocity.
     """
 
+    velocity_dependent = True
     snapshot_fields = (("ids", "ids"), ("k1", "array"), ("k2", "array"))
     k1 = Parameter(per_item(), doc="Linear drag coefficients (N s/m), one per id.")
     k2 = Parameter(per_item(), doc="Quadratic drag coefficients (N s^2/m^2), one per id.")

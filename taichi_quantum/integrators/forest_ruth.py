@@ -9,6 +9,8 @@ THETA = 1 / (2 - 2 ** (1 / 3))
 #: Drift and kick fractions of the step, applied D K D K D K D.
 DRIFTS = (THETA / 2, (1 - THETA) / 2, (1 - THETA) / 2, THETA / 2)
 KICKS = (THETA, 1 - 2 * THETA, THETA)
+#: Force evaluations per kick when a force depends on the velocity (see ``ForestRuth``).
+VELOCITY_ITERATIONS = 3
 
 
 @ti.data_oriented
@@ -16,15 +18,20 @@ class ForestRuth(CachedAcceleration):
     """Drift-kick form ``x += theta/2 h v; v += theta h a(x); x += (1-theta)/2 h v;
     v += (1-2 theta) h a(x); x += (1-theta)/2 h v; v += theta h a(x); x += theta/2 h v``: three
     force evaluations per tick, global order 4, |lambda| = 1 up to z = 1.5734 (a higher order and a
-    smaller stability region than leapfrog's). Velocity-dependent forces (drag) see the velocity
-    extrapolated to the positions' time with the last acceleration, as in Verlet (each kick of
-    c h sees ``v + c h/2 a_old``), which is second order; the last acceleration is kept for the
-    next tick."""
+    smaller stability region than leapfrog's). It is the triple jump of the drift-kick-drift
+    Verlet step over theta h, (1 - 2 theta) h, theta h (docs/theory.md#forest-ruth).
+
+    Velocity-dependent forces (drag): a kick of c h sees the velocity extrapolated to the
+    positions' time with the last acceleration, ``v + c h/2 a_old``, as in Verlet. That alone is
+    an O(h^2) error, which leaves the composition second order (measured: linear drag, observed
+    order 2.00); the triple jump is fourth order only over a symmetric base step. So when a
+    generator is ``velocity_dependent``, each kick solves the symmetric (implicit midpoint)
+    kick ``v' = v + c h A(x, (v + v') / 2)`` by ``VELOCITY_ITERATIONS`` fixed-point steps started
+    from that extrapolation (each gains a power of h; three give the O(h^5) kick a fourth-order
+    method needs): 9 force evaluations per tick with drag, 3 without. The last acceleration is
+    kept for the next tick."""
 
     name, order, force_evals, symplectic, stability_limit = "forest_ruth", 4, 3, True, 1.5734019
-    #: The extrapolated velocity is O(h^2) off, so drag makes the scheme second order (measured:
-    #: linear drag, h = 4e-3..1e-3, observed order 2.00, error 6.7x Verlet's).
-    velocity_order = 2
 
     @classmethod
     def amplification(cls, z):
@@ -32,6 +39,15 @@ class ForestRuth(CachedAcceleration):
         for d, k in zip(DRIFTS, KICKS):
             steps += [("drift", d), ("kick", k)]
         return theory.spectral_radius(theory.sequence(steps + [("drift", DRIFTS[-1])], z))
+
+    @ti.func
+    def kick_accel(self, st: ti.template(), i, xi, vi, a_old, c):
+        """The acceleration of a kick of ``c`` (= fraction * h) at ``xi`` from velocity ``vi``."""
+        vm = vi + c / 2 * a_old
+        if ti.static(st.velocity_dependent):
+            for _ in ti.static(range(VELOCITY_ITERATIONS - 1)):
+                vm = vi + c / 2 * st.accel(i, xi, vm, 0)
+        return st.accel(i, xi, vm, 0)
 
     @ti.func
     def body(self, st: ti.template(), n, dt, damp):
@@ -42,7 +58,7 @@ class ForestRuth(CachedAcceleration):
                 xi, vi, ai = st.x[0, i], st.v[0, i], st.a[0, i]
                 for k in ti.static(range(3)):
                     xi += ti.static(DRIFTS[k]) * dt * vi
-                    ai = st.accel(i, xi, vi + ti.static(KICKS[k] / 2) * dt * ai, 0)
+                    ai = self.kick_accel(st, i, xi, vi, ai, ti.static(KICKS[k]) * dt)
                     vi += ti.static(KICKS[k]) * dt * ai
                 st.x[0, i] = xi + ti.static(DRIFTS[3]) * dt * vi
                 st.a[0, i] = ai
@@ -50,5 +66,11 @@ class ForestRuth(CachedAcceleration):
         else:
             for k in ti.static(range(3)):
                 st.position_drift(n, ti.static(DRIFTS[k]) * dt, damp, False)
-                st.accel_kick(n, ti.static(KICKS[k]) * dt, ti.static(KICKS[k] / 2) * dt, 1.0)
+                st.prepare(0)
+                ti.loop_config(serialize=st.serial)
+                for i in range(n):
+                    c = ti.static(KICKS[k]) * dt
+                    ai = self.kick_accel(st, i, st.x[0, i], st.v[0, i], st.a[0, i], c)
+                    st.a[0, i] = ai
+                    st.v[0, i] += c * ai
             st.position_drift(n, ti.static(DRIFTS[3]) * dt, damp, True)

@@ -42,6 +42,7 @@ class Stages:
         self.x, self.v, self.a = state.x, state.v, state.a
         self.inv_mass, self.gravity = state.inv_mass, state.gravity
         self.fused = not any(g.coupled for g in generators)
+        self.velocity_dependent = any(g.velocity_dependent for g in generators)
         work = state.capacity + sum(g.entries() for g in generators)
         self.serial = RUNTIME.arch == "cpu" and work <= SERIAL_WORK
         # Exponent bits all ones <=> inf or NaN. Tested on the bits because fast math lets the
