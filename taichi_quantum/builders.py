@@ -41,42 +41,52 @@ def sheet_springs(cols: int, rows: int | None = None, shear: bool = True) -> np.
 
 
 def highest_frequency(rest_pos: np.ndarray, pairs: np.ndarray, masses=1.0, stiffness: float = 1.0,
-                      tolerance: float = 1e-10, max_iterations: int = 20000) -> float:
+                      tolerance: float = 1e-13, max_iterations: int = 300) -> float:
     """Highest normal-mode angular frequency (rad/s) of a spring network linearised at rest.
 
     At rest length a spring's stiffness block is ``k u u^T`` (u its unit direction; the transverse
-    term vanishes), so ``K p`` is gathered spring by spring. The answer is the square root of the
-    largest eigenvalue of ``M^-1/2 K M^-1/2`` over the movable particles (mass ``inf`` = fixed),
-    found by power iteration from a fixed start (its Rayleigh quotient approaches the eigenvalue
-    from below and stops when it changes by less than ``tolerance`` relative).
+    term vanishes), so ``K p`` is gathered spring by spring, never assembled. The answer is the
+    square root of the largest eigenvalue of ``M^-1/2 K M^-1/2`` over the movable particles (mass
+    ``inf`` = fixed), found by Lanczos iteration from a fixed start with full reorthogonalisation
+    (exact, to rounding, once the Krylov space is the whole space; for large networks it stops
+    when the largest Ritz value changes by less than ``tolerance`` relative).
     """
     rest_pos = np.asarray(rest_pos, dtype=np.float64)
     pairs = np.asarray(pairs)
     masses = np.broadcast_to(np.asarray(masses, dtype=np.float64), (len(rest_pos),))
     d = rest_pos[pairs[:, 0]] - rest_pos[pairs[:, 1]]
     unit = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
-    movable = np.isfinite(masses)[:, None]
-    inv_sqrt_m = np.where(movable, 1 / np.sqrt(np.where(movable[:, 0], masses, 1.0))[:, None], 0.0)
+    movable = np.isfinite(masses)
+    inv_sqrt_m = np.where(movable, 1 / np.sqrt(np.where(movable, masses, 1.0)), 0.0)[:, None]
 
     def apply(u):
-        y = inv_sqrt_m * u
+        y = inv_sqrt_m * u.reshape(rest_pos.shape)
         f = unit * np.sum(unit * (y[pairs[:, 0]] - y[pairs[:, 1]]), axis=1, keepdims=True)
-        out = np.zeros_like(u)
+        out = np.zeros_like(y)
         np.add.at(out, pairs[:, 0], f)
         np.add.at(out, pairs[:, 1], -f)
-        return inv_sqrt_m * out
+        return (inv_sqrt_m * out).ravel()
 
-    u = np.where(movable, np.random.default_rng(1).normal(size=rest_pos.shape), 0.0)
-    lam = 0.0
-    for _ in range(max_iterations):
-        u /= np.linalg.norm(u)
-        y = apply(u)
-        new = float(np.sum(u * y))
-        if abs(new - lam) <= tolerance * abs(new):
-            lam = new
-            break
-        lam, u = new, y
-    return math.sqrt(stiffness * max(lam, 0.0))
+    dofs = int(movable.sum()) * rest_pos.shape[1]
+    q = (np.random.default_rng(1).normal(size=rest_pos.shape) * (inv_sqrt_m > 0)).ravel()
+    basis = [q / np.linalg.norm(q)]
+    alphas, betas, top = [], [], 0.0
+    for step in range(min(dofs, max_iterations)):
+        w = apply(basis[-1])
+        alphas.append(float(basis[-1] @ w))
+        for b in basis:  # full reorthogonalisation: the Ritz values stay exact in floating point
+            w -= (b @ w) * b
+        beta = float(np.linalg.norm(w))
+        last = step + 1 == min(dofs, max_iterations) or beta <= 1e-12 * max(abs(alphas[-1]), 1e-300)
+        if step % 10 == 9 or last:  # the tridiagonal's top eigenvalue, every 10 steps
+            ritz = np.linalg.eigvalsh(np.diag(alphas) + np.diag(betas, 1) + np.diag(betas, -1))[-1]
+            converged = abs(ritz - top) <= tolerance * abs(ritz)
+            top = ritz
+            if last or converged:
+                break
+        betas.append(beta)
+        basis.append(w / beta)
+    return math.sqrt(stiffness * max(top, 0.0))
 
 
 def oscillator_bank(w, integrator: str = "rk4", x0=(1.0, 0.0), **world_kwargs) -> tuple[World, np.ndarray]:

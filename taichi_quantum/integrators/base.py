@@ -2,8 +2,7 @@
 
 An integrator is one class in one file. It declares
 
-* ``name`` (the key in ``tq.INTEGRATORS``), ``order`` (global convergence order; ``drag_order()``
-  with velocity-dependent forces), ``force_evals``
+* ``name`` (the key in ``tq.INTEGRATORS``), ``order`` (global convergence order), ``force_evals``
   (force evaluations per tick), ``implicit``, ``symplectic`` and ``stability_limit`` (the largest
   ``z = w h`` with no growth on ``x'' = -w^2 x``; 0 = grows for every z, inf = never grows);
 * ``amplification(z)``: the spectral radius of one tick's 2x2 matrix on ``(x, v/w)`` for the
@@ -61,13 +60,6 @@ class Integrator:
     implicit = False
     symplectic = False
     stability_limit = 0.0
-    #: Global order when a force depends on the velocity (drag), if lower than ``order``.
-    velocity_order = None
-
-    @classmethod
-    def drag_order(cls) -> int:
-        """The global convergence order with velocity-dependent forces."""
-        return cls.order if cls.velocity_order is None else cls.velocity_order
 
     @property
     def lead(self) -> float:
