@@ -19,6 +19,7 @@ import taichi as ti
 import taichi_quantum as tq
 from taichi_quantum import ConvergenceWarning, SolverNotConverged
 from taichi_quantum.builders import sheet_positions, sheet_springs
+from taichi_quantum.runtime import RUNTIME
 
 from helpers import EXPLICIT
 
@@ -215,7 +216,7 @@ def test_bad_solver_settings_rejected(make_world, name, value, error):
 # -- compressed springs ---------------------------------------------------------------------------
 def _jacobian_probe(world, gen):
     """A kernel computing (dF/dx) dx through the generator's jacobian_apply for every particle."""
-    dim, real = world.dim, world._state.real
+    dim, real = world.dim, RUNTIME.real
     dx = ti.Vector.field(dim, real, shape=world.capacity)
     out = ti.Vector.field(dim, real, shape=world.capacity)
 

@@ -157,12 +157,14 @@ def test_drag_and_damping_never_add_energy(shared, p, drag_only):
 def fingerprint(shared) -> tuple:
     """Everything a rejected call must leave alone, raw device rows included."""
     w = shared.world
-    rows = tuple(w._state.read_rows(w.count, getattr(w._state, r)).tobytes() for r in ("x", "v", "a"))
+    settings, particles, _ = w.to_checkpoint()
+    rows = tuple(particles[r].tobytes() for r in ("x", "v", "a"))
     gens = tuple(np.asarray(getattr(g, name)).tobytes() for g, names in (
         (shared.drag, ("ids", "k1", "k2")), (shared.springs, ("pairs", "stiffness", "rest_length")),
         (shared.anchors, ("ids", "anchors", "stiffness", "rest_length")), (shared.charges, ("ids", "k", "eps")),
         (shared.pointer, ("ids", "position", "charge", "k", "eps"))) for name in names)
-    return (rows, gens, w.count, w._time, w._tick_time, w.ticks, w._lead, w._acc_valid, w.integrator,
+    clock = tuple(settings[k] for k in ("time", "tick_time", "ticks", "lead", "acc_valid"))
+    return (rows, gens, w.count, clock, w.integrator,
             w.gravity.tobytes(), w.gravity_enabled, w.damping, w.delta, w.energy_growth_limit,
             w.masses().tobytes(), w.charges().tobytes(), len(w.generators))
 
@@ -229,7 +231,7 @@ BAD_CALLS = {
 @given(data=st.data())
 def test_bad_input_is_rejected_and_changes_nothing(shared, data):
     w = shared.world
-    if w._lead == 0:
+    if w.to_checkpoint()[0]["lead"] == 0:
         w.integrator = "leapfrog"  # a staggered velocity: any premature synchronisation would show
         w.reset_energy_reference()
         w.tick(1e-3)

@@ -8,6 +8,7 @@ import pytest
 
 import taichi_quantum as tq
 from taichi_quantum import snapshot
+from taichi_quantum.particles import Particles
 
 from helpers import random_world
 
@@ -59,22 +60,23 @@ def test_restored_world_continues_bitwise(make_world, loaded, tmp_path, integrat
     for w in (world, copy):
         advance(w, 9)
     assert state_bytes(copy) == state_bytes(world)
-    assert (copy._time, copy._tick_time, copy.ticks, copy.dropped_time) == \
-        (world._time, world._tick_time, world.ticks, world.dropped_time)
+    clock = ("time", "tick_time", "ticks", "dropped_time")  # time and tick_time as exact fractions
+    assert [copy.to_checkpoint()[0][k] for k in clock] == [world.to_checkpoint()[0][k] for k in clock]
     assert copy.energy() == world.energy()
 
 
 def test_leapfrog_phase_and_cache_are_saved(make_world, loaded, tmp_path):
     world = build(make_world, "leapfrog")
     world.tick(0.01)
-    assert world._lead == 0.005 and world._acc_valid
+    settings, rows, _ = world.to_checkpoint()
+    assert (settings["lead"], settings["acc_valid"]) == (0.005, True)
     world.save(tmp_path / "s.npz")
     copy = loaded(tmp_path / "s.npz")
-    assert (copy._lead, copy._acc_valid) == (0.005, True)
+    copy_settings, copy_rows, _ = copy.to_checkpoint()
+    assert (copy_settings["lead"], copy_settings["acc_valid"]) == (0.005, True)
     # raw stored (leading) velocities and the acceleration cache, not only the synchronised ones
     for row in ("v", "a"):
-        assert copy._state.read_rows(copy.count, getattr(copy._state, row)).tobytes() == \
-            world._state.read_rows(world.count, getattr(world._state, row)).tobytes()
+        assert copy_rows[row].tobytes() == rows[row].tobytes()
 
 
 def test_settings_and_generators_round_trip(make_world, loaded, tmp_path):
@@ -93,30 +95,32 @@ def test_settings_and_generators_round_trip(make_world, loaded, tmp_path):
     assert (copy.solver.tolerance, copy.solver.max_iterations) == (1e-9, 33)
     assert [type(g) for g in copy.generators] == [type(g) for g in world.generators]
     for mine, theirs in zip(world.generators, copy.generators):
-        for param, _ in snapshot._GENERATORS[type(mine).__name__][1]:
+        for param, _ in type(mine).snapshot_fields:
             assert np.array_equal(getattr(mine, param), getattr(theirs, param)), param
 
 
-#: World attributes a snapshot restores, and those it rebuilds (fields, kernels, runtime bookkeeping)
-#: or saves in another form (the integrator by name, the solver by its settings).
-RESTORED = {"_count", "_inv_mass", "_charge", "_gravity", "_gravity_enabled", "_damping", "_delta",
-            "max_ticks_per_frame", "check_every", "_time", "_tick_time", "ticks", "dropped_time", "_acc_valid",
-            "_lead", "_last_dt", "_energy_growth_limit", "_energy_reference", "_energy_reference_due"}
-REBUILT = {"_generation", "_closed", "_state", "_np_real", "_generators", "_kernels", "_integrator", "_solver"}
+#: The parts a World is made of: every one is in its checkpoint (the fields, kernels and runtime
+#: bookkeeping are rebuilt; the integrator is saved by name and caches, the solver by its settings).
+PARTS = {"_generation", "_closed", "_state", "_particles", "_generators", "_stages", "_integrator", "_gravity",
+         "_gravity_enabled", "_damping", "_clock", "_monitor", "_solver"}
 
 
 def test_every_world_attribute_is_restored(make_world, loaded, tmp_path):
-    """A new World attribute must be added to the snapshot (or to REBUILT, saying why)."""
+    """A new World part must be added to the checkpoint (and to PARTS): the checkpoint of the copy
+    equals the original's, settings, clock, caches, particle rows and generators."""
     world = build(make_world, "leapfrog")
     advance(world, 12)  # past a divergence check: the energy reference is set
-    assert world._energy_reference is not None
+    assert world.energy_reference is not None
     world.save(tmp_path / "s.npz")
     copy = loaded(tmp_path / "s.npz")
-    assert set(vars(world)) == RESTORED | REBUILT
-    for name in sorted(RESTORED):
-        mine, theirs = getattr(world, name), getattr(copy, name)
-        assert type(mine) is type(theirs) and np.array_equal(mine, theirs), name
-    assert copy.integrator == world.integrator
+    assert set(vars(world)) == PARTS
+    (mine, mine_rows, mine_gens), (theirs, their_rows, their_gens) = world.to_checkpoint(), copy.to_checkpoint()
+    assert mine.keys() == theirs.keys()
+    for name in mine:
+        assert type(mine[name]) is type(theirs[name]) and np.array_equal(mine[name], theirs[name]), name
+    assert {k: v.tobytes() for k, v in mine_rows.items()} == {k: v.tobytes() for k, v in their_rows.items()}
+    assert [(kind, {k: v.tobytes() for k, v in p.items()}) for kind, p in mine_gens] == \
+        [(kind, {k: v.tobytes() for k, v in p.items()}) for kind, p in their_gens]
 
 
 def test_empty_world_round_trips(make_world, loaded, tmp_path):
@@ -290,7 +294,7 @@ def test_failure_while_building_closes_the_half_built_world(good, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("device lost")
 
-    monkeypatch.setattr(snapshot, "_restore_particles", broken)
+    monkeypatch.setattr(Particles, "restore", broken)
     with pytest.raises(RuntimeError, match="device lost"):
         Tracking.load(path)
     assert len(made) == 1 and made[0]._closed

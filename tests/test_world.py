@@ -101,7 +101,7 @@ def test_run_time_parameters_do_not_recompile(make_world):
     pointer = world.add(tq.FixedMagnetism(ids, position=(0.5, 0.5), charge=1.0))
     drag = world.add(tq.Drag(ids, k1=0.1, k2=0.0))
     world.tick(1e-3)
-    kernels = world.stage_kernels
+    stages, tick_kernel = world.stages, world._integrator._run_serial
     before = world.positions()
     spring.stiffness = 1000.0
     anchor.anchors = [[0.3, 0.2]]
@@ -113,8 +113,8 @@ def test_run_time_parameters_do_not_recompile(make_world):
     world.gravity_enabled = False
     world.damping = 0.5
     world.tick(1e-3)
-    assert world.stage_kernels is kernels
-    assert _compiled(kernels.rk4) == 1
+    assert world.stages is stages
+    assert _compiled(tick_kernel) == 1
     assert not np.allclose(world.positions(), before)
 
 
