@@ -86,6 +86,9 @@ class Scene:
     background = (0.04, 0.04, 0.07)
     energy_meaningful = True
     explosion_check = True  # particles EXPLODED_VIEWS view sizes away count as a divergence
+    #: The world's cap on the ticks of one frame: 12 ticks of 1/240 s keep real time down to 20 frames/s;
+    #: a slower frame runs 12 and the world drops (and counts) the rest: slow motion, never a spiral.
+    max_ticks_per_frame = 12
     script: dict = {}  # default scripted input of headless runs
 
     def __init__(self, options: Options):

@@ -46,7 +46,8 @@ class Charges(Scene):
     def build(self) -> None:
         n = self.options.particles
         self.world = tq.World(capacity=n, dim=2, integrator=self.options.integrator, delta=self.options.delta,
-                              gravity_enabled=False, damping=self.default_damping, check_every=4)
+                              gravity_enabled=False, damping=self.default_damping, check_every=4,
+                              max_ticks_per_frame=self.max_ticks_per_frame)
         half = self.view.width / 2, self.view.height / 2
         self.x0 = self.rng.uniform(-0.9, 0.9, (n, 2)) * np.array(half) + np.array(self.view_center)
         self.q = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)

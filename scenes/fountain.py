@@ -55,7 +55,7 @@ class Fountain(Scene):
     def build(self) -> None:
         n = self.options.particles
         self.world = tq.World(capacity=n, dim=2, integrator=self.options.integrator, delta=self.options.delta,
-                              damping=1.0, check_every=8)
+                              damping=1.0, check_every=8, max_ticks_per_frame=self.max_ticks_per_frame)
         self.ids = self.world.add_particles(np.tile(PARK, (n, 1)))
         self.drag = self.world.add(tq.Drag(self.ids, k1=self.rng.uniform(0, self.k1_max, n),
                                            k2=self.rng.uniform(0, self.k2_max, n)))
@@ -101,8 +101,12 @@ class Fountain(Scene):
         if k == 0:
             self.last_ids = self.last_ids[:0]
             return
-        # oldest first, and free ones (-inf) before any living particle
-        ids = np.argpartition(self.born, k - 1)[:k] if k < len(self.ids) else np.arange(k)
+        # free ones (-inf: never emitted or left the view) first, then the oldest living ones
+        free = np.flatnonzero(self.born == -np.inf)
+        if len(free) >= k:
+            ids = free[:k]
+        else:
+            ids = np.argpartition(self.born, k - 1)[:k] if k < len(self.ids) else np.arange(k)
         angle = math.pi / 2 + self.rng.uniform(-self.cone, self.cone, k)
         speed = self.rng.uniform(*self.speed_range, k)
         age = self.rng.uniform(0.0, interval, (k, 1))

@@ -8,9 +8,16 @@ of a frame's simulation and of its drawing plus PNG writing; ``first_frame_s``: 
 module's import to the first PNG written) and from the process's own wall time.
 
     python -m scenes.measure [--frames N] [--scenes fountain,charges,springs] [--out DIR] [--json FILE]
+
+``--window`` instead runs each scene in a real window (needs a display, e.g. under ``xvfb-run``) at
+its defaults for ``--frames`` frames with ``--log``, and reports from the frames after the first
+third: the median draw time (ms; canvas, HUD and the window's show), frames/s (frames over their
+wall time) and the simulated / real time ratio.
 """
+import csv
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -40,12 +47,31 @@ def run_scene(name: str, out: str, frames: int, renderer: str, cache: str | None
     return summary
 
 
+def run_window(name: str, out: str, frames: int) -> dict:
+    """One scene in a window at its defaults; draw ms (median), frames/s and simulated / real time."""
+    log = os.path.join(out, f"{name}_window.csv")
+    env = dict(os.environ)
+    env.pop("TQ_RENDERER", None)
+    r = subprocess.run([sys.executable, "-m", f"scenes.{name}", "--frames", str(frames), "--log", log, "--out", out],
+                       capture_output=True, text=True, env=env)
+    if r.returncode != 0:
+        raise RuntimeError(f"scenes.{name} failed ({r.returncode}): {(r.stdout + r.stderr).strip()[-500:]}")
+    with open(log) as fh:
+        rows = list(csv.DictReader(fh))[frames // 3:]
+    wall = [float(row["wall_ms"]) for row in rows]
+    return {"draw_ms": statistics.median(float(row["draw_ms"]) for row in rows),
+            "sim_ms": statistics.median(float(row["sim_ms"]) for row in rows),
+            "fps": 1e3 * len(wall) / sum(wall), "count": int(rows[-1]["count"]),
+            "sim_ratio": (float(rows[-1]["time"]) - float(rows[0]["time"])) / (sum(wall[1:]) / 1e3)}
+
+
 def main(argv=None) -> int:
     p = OneLineParser(prog="python -m scenes.measure", description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=60, help="frames per fps run (default 60)")
     p.add_argument("--scenes", default=",".join(SCENES), help="comma-separated scenes (default all)")
     p.add_argument("--out", default=None, help="folder for the frames (default a temporary folder)")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
+    p.add_argument("--window", action="store_true", help="measure in real windows (draw ms, frames/s) instead")
     args = p.parse_args(argv)
     if args.out is not None:
         check_output_folder(p, args.out)
@@ -56,6 +82,16 @@ def main(argv=None) -> int:
         p.error("--frames must be >= 2")
     root = args.out or tempfile.mkdtemp(prefix="tq_measure_")
     results = {}
+    if args.window:
+        print(f"{'scene':10s} {'particles':>9s} {'draw ms':>8s} {'sim ms':>7s} {'frames/s':>9s} {'sim / real':>10s}")
+        for name in names:
+            r = results[name] = run_window(name, root, args.frames)
+            print(f"{name:10s} {r['count']:9,d} {r['draw_ms']:8.1f} {r['sim_ms']:7.1f} {r['fps']:9.1f} "
+                  f"{r['sim_ratio']:10.2f}", flush=True)
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump(results, fh, indent=2)
+        return 0
     print(f"{'scene':10s} {'renderer':9s} {'fps':>6s} {'sim ms':>7s} {'draw ms':>8s} "
           f"{'first frame (s) cold / warm':>28s} {'process (s) cold / warm':>24s}")
     for name in names:

@@ -14,6 +14,7 @@ import sys
 
 import numpy as np
 import taichi as ti
+from taichi.ui.utils import get_field_info
 
 from .input import BUTTONS, InputState, key_name
 
@@ -21,6 +22,9 @@ from .input import BUTTONS, InputState, key_name
 RENDERER_ENV = "TQ_RENDERER"
 RENDERERS = ("auto", "ggui", "fallback")
 HUD_PANEL = (0.01, 0.01, 0.46, 0.56)  # GGUI window HUD panel: x, y from the top-left, width, height
+#: GGUI draws this many circles or more by splatting them into an image (:func:`splat`): software
+#: Vulkan (lavapipe) took 215 ms for 100,000 circles at 800x600, the splat and the image 10-25 ms.
+SPLAT_FROM = 5000
 PROBE_TIMEOUT_S = 10.0  # a display that has not answered by then counts as unreachable
 
 # Opens the X display named by DISPLAY with libX11 (what GLFW does first) and says whether it answered.
@@ -71,8 +75,12 @@ class View:
         return (np.asarray(xy, dtype=float) - self.origin) / np.array([self.width, self.height])
 
     def contains(self, xy, margin: float = 0.0) -> np.ndarray:
-        u = self.to_screen(xy)
-        return np.all((u >= -margin) & (u <= 1 + margin), axis=-1)
+        """Whether each point (..., 2) lies in the view grown by ``margin`` view sizes (bounds in
+        world units, in the points' own precision: no copy of 100,000 points per frame)."""
+        xy = np.asarray(xy)
+        size = np.array([self.width, self.height])
+        low, high = (self.origin - margin * size).astype(xy.dtype), (self.origin + (1 + margin) * size).astype(xy.dtype)
+        return ((xy[..., 0] >= low[0]) & (xy[..., 0] <= high[0]) & (xy[..., 1] >= low[1]) & (xy[..., 1] <= high[1]))
 
 
 COLOUR_KIND, COLOUR_AGE, COLOUR_SPEED = 0, 1, 2
@@ -193,6 +201,39 @@ class Painter:
             i = ids[t]
             self.birth[i] = now
             self.prev[i] = ti.Vector([xy[t, 0], xy[t, 1]])
+
+
+@ti.kernel
+def splat(pos: ti.template(), colour: ti.template(), n: ti.i32, radius: ti.f32, background: ti.u32,
+          image: ti.types.ndarray(dtype=ti.u32, ndim=2)):
+    """Draw ``n`` discs of ``radius`` px at window coordinates ``pos`` (colours ``colour``) into
+    ``image`` (width, height) of packed RGBA8, y up, as GGUI's ``set_image`` takes it: a pixel is
+    covered when its centre lies within the disc, the way GGUI fills its circles. The particle loop
+    runs serially, so later particles cover earlier ones, as GGUI draws them, and the image is the
+    same on every run; with a few pixels per particle that costs a few ms for 100,000."""
+    w, h = image.shape[0], image.shape[1]
+    for i, j in ti.ndrange(w, h):
+        image[i, j] = background
+    reach = ti.cast(ti.ceil(radius), ti.i32)
+    r2 = radius * radius
+    ti.loop_config(serialize=True)
+    for k in range(n):
+        p = ti.Vector([pos[k].x * w, pos[k].y * h])
+        if -radius < p.x < w + radius and -radius < p.y < h + radius:
+            c = ti.cast(ti.min(ti.max(colour[k], 0.0), 1.0) * 255.0 + 0.5, ti.u32)
+            packed = c[0] | (c[1] << 8) | (c[2] << 16) | ti.u32(0xFF000000)
+            cx, cy = ti.cast(ti.floor(p.x), ti.i32), ti.cast(ti.floor(p.y), ti.i32)
+            for dx, dy in ti.ndrange((-reach, reach + 1), (-reach, reach + 1)):
+                x, y = cx + dx, cy + dy
+                d = ti.Vector([x + 0.5 - p.x, y + 0.5 - p.y])
+                if 0 <= x < w and 0 <= y < h and d.dot(d) <= r2:
+                    image[x, y] = packed
+
+
+def pack_rgba(rgb) -> int:
+    """RGB floats in [0, 1] -> one RGBA8 pixel as :func:`splat` writes it (alpha 255)."""
+    c = np.clip(np.round(np.asarray(rgb, dtype=float) * 255), 0, 255).astype(int)
+    return int(c[0]) | int(c[1]) << 8 | int(c[2]) << 16 | 0xFF000000
 
 
 def hex_colours(rgb: np.ndarray) -> np.ndarray:
@@ -369,6 +410,10 @@ class GGUIRenderer:
         self.size = tuple(size)
         self.gui = None if offscreen else self.window.get_gui()
         self._keys = None if offscreen else X11Keys()
+        self._image = np.zeros(self.size, np.uint32)  # the splat target (width, height), RGBA8
+        self._image_info = get_field_info(self._image)
+        self._background = pack_rgba((0, 0, 0))
+        self._queue = []
         self._compositor = None
         self._hud = ([], None)
 
@@ -384,18 +429,27 @@ class GGUIRenderer:
 
     def begin(self, background) -> None:
         self.canvas.set_background_color(tuple(background))
+        self._background = pack_rgba(background)
+        self._queue = []  # canvas calls, made in end(): a splatted image must come first (GGUI draws in order)
 
     def circles(self, painter: Painter, n: int, radius_px: float) -> None:
-        self.canvas.circles(painter.pos, radius=radius_px / self.size[1], per_vertex_color=painter.colour)
+        """GGUI's circles, or from :data:`SPLAT_FROM` particles on, the particles splatted into an
+        image shown as the canvas's background (the scene's lines and markers go on top of it)."""
+        if n >= SPLAT_FROM:
+            splat(painter.pos, painter.colour, n, radius_px, self._background, self._image)
+            self.canvas.canvas.set_image(self._image_info)  # packed RGBA8 already: no conversion kernel
+            return
+        self._queue.append(lambda: self.canvas.circles(painter.pos, radius=radius_px / self.size[1],
+                                                       per_vertex_color=painter.colour))
 
     def marker(self, painter: Painter, radius_px: float) -> None:
-        self.canvas.circles(painter.marker_pos, radius=radius_px / self.size[1],
-                            per_vertex_color=painter.marker_colour)
+        self._queue.append(lambda: self.canvas.circles(painter.marker_pos, radius=radius_px / self.size[1],
+                                                       per_vertex_color=painter.marker_colour))
 
     def lines(self, painter: Painter, colour, width_px: float) -> None:
         if painter.n_lines:
-            self.canvas.lines(painter.pos, width=width_px / self.size[1], indices=painter.lines,
-                              color=tuple(colour))
+            self._queue.append(lambda: self.canvas.lines(painter.pos, width=width_px / self.size[1],
+                                                         indices=painter.lines, color=tuple(colour)))
 
     def hud(self, lines, alert, widgets=None, panel=None) -> None:
         panel = panel or HUD_PANEL
@@ -411,6 +465,9 @@ class GGUIRenderer:
                 widgets(w)
 
     def end(self, path: str | None = None) -> None:
+        for draw in self._queue:
+            draw()
+        self._queue = []
         if not self.offscreen:
             if path:
                 self.window.save_image(path)

@@ -65,7 +65,8 @@ class Springs(Scene):
         h = self.width / (cols - 1)
         self.x0 = sheet_positions(cols, rows, spacing=h) + (-self.width / 2, self.top)
         self.world = tq.World(capacity=rows * cols, dim=2, integrator=self.options.integrator,
-                              delta=self.options.delta, damping=self.default_damping, check_every=4)
+                              delta=self.options.delta, damping=self.default_damping, check_every=4,
+                              max_ticks_per_frame=self.max_ticks_per_frame)
         self.ids = self.world.add_particles(self.x0, masses=self.mass)
         pairs = sheet_springs(cols, rows)
         self.network = self.world.add(tq.Spring(pairs, stiffness=self.default_stiffness))

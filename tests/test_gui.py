@@ -160,7 +160,7 @@ def test_fountain_emits_at_the_pointer(display, tmp_path):
 
 
 def test_fountain_follows_simulated_time_when_the_tick_cap_binds(display, tmp_path):
-    """0.2 ms ticks, at most 8 a frame: real time needs 625 frames/s, far more than 20,000 particles
+    """0.2 ms ticks, at most 12 a frame: real time needs 417 frames/s, far more than 20,000 particles
     get here, so the cap drops time (slow motion); the emission still is rate x simulated seconds."""
     from scenes.fountain import Fountain
 

@@ -85,11 +85,15 @@ def write_script(tmp_path, script) -> str:
 
 
 # -- frames, pixels, stats --------------------------------------------------------------------------
-@pytest.mark.parametrize("renderer", ["ggui", "fallback"])
+@pytest.mark.parametrize("renderer", ["ggui", "splat", "fallback"])
 @pytest.mark.parametrize("name", list(SCENES))
-def test_frames_show_the_world(offscreen, tmp_path, name, renderer, ggui_available):
-    if renderer == "ggui" and not ggui_available:
+def test_frames_show_the_world(offscreen, tmp_path, name, renderer, ggui_available, monkeypatch):
+    """splat: GGUI drawing the particles by splatting them into an image (many particles)."""
+    if renderer in ("ggui", "splat") and not ggui_available:
         pytest.skip("GGUI needs Vulkan (apt-get install mesa-vulkan-drivers)")
+    if renderer == "splat":
+        monkeypatch.setattr(render, "SPLAT_FROM", 1)
+        renderer = "ggui"
     r = offscreen(SCENES[name], "--frames", "6", "--every", "5", "--no-hud", renderer=renderer)
     assert r.status == 0
     assert [type(g) for g in r.scene.world.generators] == GENERATORS[name]  # only what the scene needs
@@ -176,20 +180,21 @@ def test_fountain_recycles_oldest_first():
 
 
 def test_fountain_emits_its_rate_per_simulated_second(offscreen):
-    """1 ms ticks, at most 8 a frame: off screen's 1/60 s frames need 16.7, so the cap drops half of
+    """1 ms ticks, at most 12 a frame: off screen's 1/60 s frames need 16.7, so the cap drops part of
     each frame (slow motion); the emission still follows simulated time: rate x tick_time."""
     r = offscreen(Fountain, "--frames", "30", "--every", "30", "--delta", "0.001", "--particles", "20000")
     rows = r.rows
-    assert all(int(row["ticks"]) == 8 for row in rows)  # the cap binds every frame
+    cap = Fountain.max_ticks_per_frame
+    assert all(int(row["ticks"]) == cap for row in rows)  # the cap binds every frame
     emitted = int(rows[-1]["emitted"]) - int(rows[1]["emitted"])
     simulated = float(rows[-2]["tick_time"]) - float(rows[0]["tick_time"])  # emission lags a frame
     assert emitted / simulated == pytest.approx(Fountain.default_rate, rel=0.01)
-    # honest slow motion: 8 ms simulated per 1/60 s frame, the rest counted as dropped
-    assert float(rows[-1]["sim_ratio"]) == pytest.approx(0.008 * 60, rel=0.01)  # remainders carried between frames
-    assert float(rows[-1]["dropped_time"]) == pytest.approx(30 * (1 / 60 - 0.008), abs=1e-3)
+    # honest slow motion: cap x 1 ms simulated per 1/60 s frame, the rest counted as dropped
+    assert float(rows[-1]["sim_ratio"]) == pytest.approx(cap * 0.001 * 60, rel=0.01)  # remainders carried
+    assert float(rows[-1]["dropped_time"]) == pytest.approx(30 * (1 / 60 - cap * 0.001), abs=1e-3)
     assert r.app.time_line() == f"slow motion x{r.app.sim_ratio:.2f}, {r.app.dropped_ticks():,} ticks dropped"
     assert r.app.time_line() in r.app.hud_lines()
-    assert r.summary["sim_ratio"] == pytest.approx(0.48, rel=0.02) and r.summary["dropped_time"] > 0
+    assert r.summary["sim_ratio"] == pytest.approx(cap * 0.06, rel=0.02) and r.summary["dropped_time"] > 0
 
 
 def test_charges_pointer_charge_follows_buttons_and_keys(offscreen, tmp_path):
@@ -358,12 +363,13 @@ def test_window_without_a_reachable_display_says_so_and_exits_2(name, monkeypatc
 def test_make_demo_with_an_unreachable_display_renders_off_screen(tmp_path):
     """DISPLAY=:99 make demo: one line says no window can open, then all three scenes are rendered
     off screen; make passes ARGS to the demo."""
-    if subprocess.run(["make", "-q", "venv"], capture_output=True).returncode != 0:
-        pytest.skip("the .venv of `make` is not set up (make would install it)")
-    env = dict(os.environ, DISPLAY=unreachable_display())
+    env = dict(os.environ, DISPLAY=unreachable_display(), PYTHONPATH=os.getcwd())
     env.pop(render.RENDERER_ENV, None)
-    r = subprocess.run(["make", "-s", "demo", f"ARGS=--frames 1 --out {tmp_path} --size 160x120"],
-                       capture_output=True, text=True, timeout=600, env=env)
+    args = ["--frames", "1", "--out", str(tmp_path), "--size", "160x120"]
+    command = ["make", "-s", "demo", "ARGS=" + " ".join(args)]
+    if subprocess.run(["make", "-q", "venv"], capture_output=True).returncode != 0:
+        command = [sys.executable, "-m", "scenes.demo", *args]  # make would (re)install the .venv first
+    r = subprocess.run(command, capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0, r.stdout + r.stderr
     said = [line for line in r.stdout.splitlines() if "cannot open a window" in line]
     assert len(said) == 1 and "off screen" in said[0] and "cannot be reached" in said[0]
