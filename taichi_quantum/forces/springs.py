@@ -1,6 +1,5 @@
 """Springs: between two particles (:class:`Spring`) and from a particle to a fixed point
 (:class:`FixedSpring`), one law for both (:class:`SpringLaw`)."""
-from __future__ import annotations
 
 import numpy as np
 import taichi as ti
@@ -175,7 +174,7 @@ class Spring(SpringLaw):
         return f
 
     @ti.func
-    def prepare(self, s, serial):
+    def prepare(self, s, serial: ti.template()):
         """pair_force[k] = the force of spring k on its first end at row s: each spring once."""
         ti.loop_config(serialize=serial)
         for k in range(self.size):
