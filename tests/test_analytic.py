@@ -1,4 +1,4 @@
-"""Analytic solutions from THEORY.md, per integrator where meaningful (float64)."""
+"""Analytic solutions (docs/theory.md#force-laws and #energies), per integrator where meaningful (float64)."""
 import math
 
 import numpy as np

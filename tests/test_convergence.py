@@ -1,4 +1,5 @@
-"""Convergence orders and per-step amplification factors against THEORY.md, for every integrator
+"""Convergence orders and per-step amplification factors against docs/theory.md#convergence-order and
+docs/theory.md#linear-stability, for every integrator
 of the registry (its class gives the order, the amplification factor and the stability limit)."""
 import math
 
@@ -76,7 +77,7 @@ def test_amplification_factor(make_world, integrator, z):
 
 
 def test_amplification_table_values():
-    """The formulas reproduce THEORY.md's worked examples."""
+    """The formulas reproduce the worked examples of docs/theory.md#at-a-glance."""
     expected = {("euler", 1): 1.414214, ("semi_implicit_euler", 1): 1.0, ("verlet", 1): 1.0,
                 ("midpoint", 1): 1.118034, ("rk4", 1): 0.993905, ("implicit_euler", 1): 0.707107,
                 ("semi_implicit_euler", 2.1): 1.877328, ("verlet", 2.1): 1.877328, ("leapfrog", 2.1): 1.877328,

@@ -24,7 +24,7 @@ def run_until_diverged(world, dt, ticks):
 
 
 def test_energy_growth_is_caught_long_before_overflow(make_world):
-    # semi-implicit Euler at z = w dt = 2.1 grows by |lambda| = 1.877 per tick (THEORY.md): the
+    # semi-implicit Euler at z = w dt = 2.1 grows by |lambda| = 1.877 per tick (docs/theory.md#semi-implicit-euler): the
     # energy passes 1e6 x its start within ~15 ticks, inf only after ~1100.
     world, _ = oscillators(make_world, "semi_implicit_euler", stiffness=[1.0, 1.0, 4.41, 1.0, 1.0],
                            check_every=1)

@@ -1,4 +1,4 @@
-"""The course's known traps in force generators (THEORY.md, "Known pitfalls"), each for both spring
+"""The course's known traps in force generators (docs/theory.md#traps-of-older-engines), each for both spring
 kinds where it applies, checked through the world and against the NumPy oracle
 (``taichi_quantum.reference.forces``):
 

@@ -1,7 +1,7 @@
 """implicit_euler: linearised backward Euler with matrix-free CG (taichi_quantum/implicit.py).
 
 Checked against physics: the oscillator's order and per-step amplification ``1/sqrt(1 + z^2)``
-(THEORY.md), the exact static sag of a hanging 32x32 spring grid, energy decay, the divergence of
+(docs/theory.md#implicit-euler), the exact static sag of a hanging 32x32 spring grid, energy decay, the divergence of
 every explicit integrator on the same stiff grid, the clamped spring Jacobian against finite
 differences, and bitwise determinism across runs and thread counts.
 """
