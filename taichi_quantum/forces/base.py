@@ -124,6 +124,9 @@ class ForceGenerator:
     #: (an int64 array), ``"array"`` (float64) or ``"scalar"`` (a float).
     snapshot_fields: tuple = ()
 
+    #: What the particle ids are called in messages (``"pairs"`` for springs).
+    ids_name = "ids"
+
     def __init__(self):
         self._binding: Binding | None = None
         self._tree = None
@@ -144,7 +147,7 @@ class ForceGenerator:
         dimensions; changes nothing."""
         if self._binding is not None:
             raise ValueError(f"this {type(self).__name__} is already added to a world")
-        _checks.ids_in_world(self._ids, f"{type(self).__name__} ids", count)
+        _checks.ids_in_world(self._ids, f"{type(self).__name__} {self.ids_name}", count)
 
     def bind(self, binding: Binding) -> None:
         """Create and fill this generator's fields (only after ``check_binding`` passed)."""

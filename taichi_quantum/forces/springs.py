@@ -82,6 +82,7 @@ class Spring(SpringLaw):
     """
 
     coupled = True
+    ids_name = "pairs"
     snapshot_fields = (("pairs", "ids"), ("stiffness", "array"), ("rest_length", "array"))
 
     def __init__(self, pairs, stiffness=1.0, rest_length=None):
@@ -110,11 +111,6 @@ class Spring(SpringLaw):
     @property
     def pairs(self) -> np.ndarray:
         return self._pairs.copy()
-
-    def check_binding(self, count, dim):
-        if self._binding is not None:
-            raise ValueError("this Spring is already added to a world")
-        _checks.ids_in_world(self._pairs.reshape(-1), "Spring pairs", count)
 
     def bind(self, binding):
         if self._rest_length is None:
