@@ -415,6 +415,8 @@ class World:
             clock.ticked(dt, batch if failure is None else failure.ticks_done)
             monitor.last_dt = dt
             if failure is not None:
+                if add_time:  # time includes the failed tick, as a loop of tick() would have it
+                    clock.add_time(dt, failure.ticks_done + 1 - batch)
                 self._implicit_diverged()
             ticks -= batch
             if batch == until:
