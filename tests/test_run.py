@@ -78,10 +78,21 @@ def _unstable(make_world):
     return world
 
 
-def test_divergence_is_found_at_the_same_tick(make_world):
+def _overflowing(make_world):
+    """Quadratic drag at a huge speed: the implicit step's system overflows within a few ticks."""
+    world = make_world(capacity=1, integrator="implicit_euler", gravity_enabled=False, check_every=0)
+    world.add_particles(np.zeros((1, 2)), np.array([[1e4, 0.0]]))
+    world.add(tq.Drag([0], k1=0.0, k2=1.0))
+    world.add(tq.FixedSpring([0], anchors=np.zeros((1, 2)), stiffness=1.0))
+    return world
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.parametrize("build", [_unstable, _overflowing])
+def test_divergence_is_found_at_the_same_tick(make_world, build):
     found = []
     for use_run in (False, True):
-        world = _unstable(make_world)
+        world = build(make_world)
         with pytest.raises(tq.SimulationDiverged) as err:
             if use_run:
                 world.run(10_000, 1e-2)
@@ -90,7 +101,7 @@ def test_divergence_is_found_at_the_same_tick(make_world):
                     world.tick(1e-2)
         found.append((err.value.tick, err.value.time, world.ticks, world.time, world.positions().tobytes()))
     assert found[0] == found[1]
-    assert found[0][0] % 10 == 0
+    assert found[0][0] % 10 == 0 or build is _overflowing
 
 
 BAD = [
