@@ -6,6 +6,8 @@ In one run it measures, side by side on the same machine:
 * the engine through its public API (``tq.World``, ``tick``/``simulate``), f32, dt = 1e-3,
 * a plain vectorised NumPy implementation of the same physics (float32), checked against the
   engine's state after a few ticks from the same start (so the speed-up compares equal work),
+* the launch overhead (``overhead``): one bare Taichi kernel launch, and per tick or frame the
+  cost of ``tick()`` calls against one ``run()``/``simulate()`` of small worlds, as ratios to it,
 * the scenes (``scenes/``) simulating off screen without drawing, and their start-up time: run as
   ``python -m scenes.bench --json`` in a subprocess (the engine never imports ``scenes``), whose
   rows are merged into this run's.
@@ -30,12 +32,12 @@ from taichi_quantum.cli import OneLineParser, check_output_file, positive_int
 
 from .doc import markdown, targets, targets_markdown, write_doc
 from .harness import BENCH_INTEGRATORS, Result, Timer, add_run_flags, bench_triad, load_average
-from .workloads import PAIR_WORKLOADS, bench_pair, bench_small, kernel_profile
+from .workloads import PAIR_WORKLOADS, bench_overhead, bench_pair, bench_small, kernel_profile
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "benchmarks.md"
 SCENE_WORKLOADS = ("scenes", "startup")  # rows measured by python -m scenes.bench
-WORKLOADS = ("triad", "fountain", "springs", "charges", "small") + SCENE_WORKLOADS
+WORKLOADS = ("triad", "fountain", "springs", "charges", "small", "overhead") + SCENE_WORKLOADS
 
 
 def scene_rows(args, emit) -> None:
@@ -118,6 +120,8 @@ def main(argv=None) -> int:
             emit(bench_pair(work, sizes[name], args.integrators, *timers))
     if "small" in args.workloads:
         emit(bench_small(timer, np_timer))
+    if "overhead" in args.workloads:
+        emit(bench_overhead(timer))
     if set(SCENE_WORKLOADS) & set(args.workloads):
         scene_rows(args, emit)
     rows = targets(results)

@@ -9,9 +9,15 @@ from pathlib import Path
 from taichi_quantum.builders import TICK
 
 from .harness import BENCH_INTEGRATORS, CHECK_TICKS, CHECK_TOL, SCENE_PROFILE_FRAMES, SCENE_WARMUP, machine
+from .peers import WARP_MISSING, WarpPeer
+from .workloads import OVERHEAD_TICKS
 
 TEMPLATE = Path(__file__).with_name("benchmarks_template.md")
 SCENES = ("fountain", "charges", "springs")
+#: The peers' row labels (``peers``) and their names in the tables.
+PEERS = {"warp-cpu": "Warp CPU", "hand-taichi": "hand Taichi"}
+#: Rows whose state is checked against the engine's.
+CHECKED = ("numpy", "numpy-pairs") + tuple(PEERS)
 #: Bytes one fused semi-implicit Euler tick of the fountain must move per particle: read x, v
 #: (2 x 8 B), inv_mass (4 B), the drag's k1, k2 (8 B); write x, v (16 B).
 FOUNTAIN_BYTES = 44
@@ -71,6 +77,8 @@ def targets(results) -> list:
     sm = find(results, "small")
     if sm:
         rows.append(("small, RK4: <= 150 µs per tick", f"{sm.value:.1f} µs", sm.value <= 150))
+    rows += overhead_targets(results)
+    rows += peer_targets(results)
     for name in SCENES:
         s = find(results, f"scene:{name}", "scene", kind="target")
         if s:
@@ -83,10 +91,71 @@ def targets(results) -> list:
                 rows.append((f"scene {name} {kind} start to first frame: < {limit:g} s", f"{s.value:.2f} s",
                              s.value < limit))
     for r in results:
-        if r.impl.startswith("numpy") and not r.extra.get("agrees", True):
-            rows.append((f"{r.workload}/{r.integrator}: NumPy agrees with the engine (rel. {CHECK_TOL:g})",
+        if r.impl in CHECKED and not r.extra.get("agrees", True):
+            rows.append((f"{r.workload}/{r.integrator}: {r.impl} agrees with the engine (rel. {CHECK_TOL:g})",
                          f"{r.extra['max_rel_diff']:.2g}", False))
     return rows
+
+
+def peer_targets(results) -> list:
+    """Issue 13's targets against Warp on the CPU, and the fountain's bandwidth bound (1.5x)."""
+    rows = []
+    triad = find(results, "triad", "triad")
+    fe = find(results, "fountain", integrator="semi_implicit_euler")
+    if fe and triad:
+        bound = FOUNTAIN_BYTES / triad.extra["gbs_moved"]
+        rows.append(("fountain, semi-implicit Euler (issue 13): <= 1.5x the bandwidth bound",
+                     f"{fe.value:.2f} / {bound:.2f} ns = {fe.value / bound:.2f}x", fe.value / bound <= 1.5))
+    for work, integrator, name, need in (("fountain", "semi_implicit_euler", "fountain, semi-implicit Euler", 1.2),
+                                         ("fountain", "rk4", "fountain, RK4", 1.2),
+                                         ("springs", "semi_implicit_euler", "springs, semi-implicit Euler", 1.2),
+                                         ("charges", "semi_implicit_euler", "charges, semi-implicit Euler", 8.0)):
+        r = find(results, work, integrator=integrator)
+        if r and "vs_warp-cpu" in r.extra:
+            ratio = r.extra["vs_warp-cpu"]
+            hand = r.extra.get("vs_hand-taichi")
+            rows.append((f"{name} (issue 13): >= {need:g}x faster than Warp CPU",
+                         f"{ratio:.2f}x" + (f" (hand Taichi: {hand:.2f}x)" if hand else ""), ratio >= need))
+    return rows
+
+
+def overhead_pairs(results):
+    """(before, after) rows of the overhead workload, in the order measured."""
+    rows = [r for r in results if r.workload == "overhead"]
+    return [(b, a) for b, a in zip(rows, rows[1:]) if b.extra.get("kind") == "before" and a.extra.get("kind") == "after"]
+
+
+def overhead_label(row) -> str:
+    per = "frame" if row.unit.endswith("frame") else "tick"
+    return f"{row.size}, {row.integrator}: {row.impl} per {per}"
+
+
+def overhead_targets(results) -> list:
+    """Issue 11's targets: each "after" row against its bound in bare launches."""
+    rows = []
+    for before, after in overhead_pairs(results):
+        target = after.extra["target"]
+        rows.append((f"overhead (issue 11), {overhead_label(after)}: <= {target:g}x a bare launch",
+                     f"{after.value:.2f} µs = {after.extra['vs_launch']:.3f}x (before, tick(): {before.value:.1f} µs = "
+                     f"{before.extra['vs_launch']:.2f}x)", after.extra["vs_launch"] <= target))
+    return rows
+
+
+def overhead_table(results, parts: dict) -> str:
+    """The before/after section of the overhead workload ("" when it did not run)."""
+    launch = find(results, "overhead", "launch")
+    pairs = overhead_pairs(results)
+    if not launch or not pairs:
+        return ""
+    lines = ["| world | integrator | unit | bare launch next to it (µs) | before: tick() calls | "
+             "after: run()/simulate() | after / before | target | met |", "|---|---|---|---:|---:|---:|---:|---:|---|"]
+    for before, after in pairs:
+        ok = after.extra["vs_launch"] <= after.extra["target"]
+        lines.append(f"| {after.size} | {after.integrator} | {after.unit} | {fmt(after.extra['launch_us'])} | "
+                     f"{fmt(before.value)} "
+                     f"({before.extra['vs_launch']:.2f}x) | {fmt(after.value)} ({after.extra['vs_launch']:.3f}x) | "
+                     f"{after.value / before.value:.3f} | <= {after.extra['target']:g}x | {'yes' if ok else '**no**'} |")
+    return "\n" + parts["overhead"].format(launch=launch.value, ticks=OVERHEAD_TICKS) + "\n\n" + "\n".join(lines) + "\n"
 
 
 def fmt(value: float) -> str:
@@ -101,7 +170,10 @@ def notes(r) -> str:
     out = []
     if "vs_numpy" in r.extra:
         out.append(f"{r.extra['vs_numpy']:.1f}x NumPy")
-    if "max_rel_diff" in r.extra and r.impl.startswith("numpy"):
+    for label, name in PEERS.items():
+        if f"vs_{label}" in r.extra:
+            out.append(f"{r.extra[f'vs_{label}']:.2f}x {name}")
+    if "max_rel_diff" in r.extra and r.impl in CHECKED:
         out.append(f"state vs engine after {CHECK_TICKS} ticks: {r.extra['max_rel_diff']:.1e} rel")
     if "ticks_per_s" in r.extra:
         out.append(f"{r.extra['ticks_per_s']:,.0f} ticks/s, {r.extra['ticks_per_frame']} ticks/frame, "
@@ -110,6 +182,10 @@ def notes(r) -> str:
         out.append(f"grid {r.extra['grid']}")
     if "process_s" in r.extra:
         out.append(f"whole process {r.extra['process_s']:.2f} s, renderer {r.extra['renderer']}")
+    if "vs_launch" in r.extra:
+        out.append(f"{r.extra['vs_launch']:.3f}x a bare launch")
+    if "physics_us" in r.extra:
+        out.append(f"physics alone (checks off, 100 frames in one run()): {r.extra['physics_us']:.0f} µs/frame")
     if "gbs_moved" in r.extra:
         out.append(f"STREAM count (12 B/element); {r.extra['gbs_moved']:.2f} GB/s moved incl. write-allocate")
     if "note" in r.extra:
@@ -128,7 +204,7 @@ def markdown(results) -> str:
 
 
 def targets_markdown(rows) -> str:
-    lines = ["| target (issue 6) | measured | met |", "|---|---|---|"]
+    lines = ["| target (issue 6 unless named) | measured | met |", "|---|---|---|"]
     lines += [f"| {t} | {m} | {'yes' if ok else '**no**'} |" for t, m, ok in rows]
     return "\n".join(lines) + "\n"
 
@@ -168,6 +244,28 @@ def limits(results, rows, stats: dict, parts: dict) -> str:
     sm = find(results, "small")
     if sm and missed("small"):
         out.append(parts["small"].format(tick=sm.value, share=share("small, rk4")))
+    for before, after in overhead_pairs(results):
+        if not missed(f"overhead (issue 11), {overhead_label(after)}:"):
+            continue
+        if "physics_us" in after.extra:
+            physics, need = after.extra["physics_us"], after.extra["target"] * after.extra["launch_us"]
+            out.append(parts["overhead_frame"].format(
+                frame=after.value, ratio=after.extra["vs_launch"], launch=after.extra["launch_us"], physics=physics,
+                share=physics / after.value, need=need, rest=after.value - physics,
+                ticks=after.extra["ticks_per_frame"]))
+        else:
+            out.append(parts["overhead_tick"].format(
+                label=overhead_label(after), value=after.value, ratio=after.extra["vs_launch"],
+                ticks=OVERHEAD_TICKS, per_launch=after.extra["launch_us"] / OVERHEAD_TICKS))
+    triad = find(results, "triad", "triad")
+    for work, integrator, part in (("fountain", "semi_implicit_euler", "peer_fountain"), ("fountain", "rk4", "peer_fountain"),
+                                   ("springs", "semi_implicit_euler", "peer_springs"),
+                                   ("charges", "semi_implicit_euler", "peer_charges")):
+        r, w, h = (find(results, work, impl, integrator) for impl in ("engine", "warp-cpu", "hand-taichi"))
+        if r and w and missed(f"{work}, {'RK4' if integrator == 'rk4' else 'semi-implicit Euler'} (issue 13): >="):
+            out.append(parts[part].format(integrator=integrator, ratio=r.extra["vs_warp-cpu"], engine=r.value,
+                                          warp=w.value, hand=h.value if h else math.nan,
+                                          bound=FOUNTAIN_BYTES / triad.extra["gbs_moved"] if triad else math.nan))
     for name in SCENES:
         sc = find(results, f"scene:{name}", "scene", kind="target")
         if sc and missed(f"scene {name} at"):
@@ -196,6 +294,10 @@ def scene_profiles(results, parts: dict) -> str:
     return text + "".join(f"\n#### {r.workload}, {r.size}\n\n```\n{r.extra['profile']}\n```\n" for r in profiled)
 
 
+def warp_version() -> str:
+    return f"Warp {WarpPeer.version()}" if WarpPeer else f"not installed in this run: {WARP_MISSING}"
+
+
 def write_doc(path: Path, results, rows, profile: str, stats: dict, command: str, started: float,
               load_start: tuple) -> None:
     """Fill the template in with this run's tables, numbers and profiles and write it to ``path``."""
@@ -203,8 +305,9 @@ def write_doc(path: Path, results, rows, profile: str, stats: dict, command: str
     text = parts["document"].format(
         command=command, date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(started)),
         elapsed=time.time() - started, machine=machine(load_start), scene_warmup=SCENE_WARMUP,
-        check_ticks=CHECK_TICKS, results=markdown(results), targets=targets_markdown(rows),
-        limits=limits(results, rows, stats, parts), scene_profiles=scene_profiles(results, parts),
+        check_ticks=CHECK_TICKS, warp=warp_version(), results=markdown(results), targets=targets_markdown(rows),
+        limits=limits(results, rows, stats, parts), overhead=overhead_table(results, parts),
+        scene_profiles=scene_profiles(results, parts),
         kernel_profile="\n" + parts["kernel_profile"] + "\n" + profile if profile else "")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text, encoding="utf-8")

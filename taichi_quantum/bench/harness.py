@@ -23,6 +23,7 @@ DT = 1e-3
 BENCH_INTEGRATORS = ("semi_implicit_euler", "rk4")
 CHECK_TICKS = 5  # ticks after which the NumPy state is compared with the engine's
 CHECK_TOL = 2e-4  # float32 tolerance of that comparison, relative to the state's scale
+ROUNDS = 3  # interleaved timing rounds of the engine and its peers
 #: Scene rows (``python -m scenes.bench``): untimed frames first (they compile the tick and the
 #: scene's divergence checks, every 4-8 ticks), then the timed frames, then the cProfile frames.
 SCENE_WARMUP = 12
@@ -46,17 +47,23 @@ class Result:
 
 
 class Timer:
-    """Median and min-max of a function's run time over repeats (after a warm-up call)."""
+    """Median and min-max of a function's run time over repeats (after a warm-up call); ``setup``,
+    if given, runs untimed before every call (a reset of the state)."""
 
     def __init__(self, repeats: int):
         self.repeats = repeats
 
-    def __call__(self, fn, warmup: int = 1) -> np.ndarray:
+    def __call__(self, fn, warmup: int = 1, setup: Callable | None = None) -> np.ndarray:
         for _ in range(warmup):
+            if setup:
+                setup()
             fn()
         ti.sync()
         times = []
         for _ in range(self.repeats):
+            if setup:
+                setup()
+                ti.sync()
             start = time.perf_counter()
             fn()
             ti.sync()
@@ -125,6 +132,27 @@ def bench_triad(timer: Timer, n: int) -> Result:
     return res
 
 
+# -- the launch overhead ---------------------------------------------------------------------------
+@ti.data_oriented
+class BareLaunch:
+    """The smallest kernel worth the name: one scalar argument, a 16-element loop writing a field.
+    Its launch time is the unit of the ``overhead`` workload."""
+
+    def __init__(self):
+        fb = ti.FieldsBuilder()
+        self.out = ti.field(ti.f32)
+        fb.dense(ti.i, 16).place(self.out)
+        self._tree = fb.finalize()
+
+    @ti.kernel
+    def launch(self, s: ti.f32):
+        for i in range(16):
+            self.out[i] = s * i
+
+    def close(self) -> None:
+        self._tree.destroy()
+
+
 # -- engine against NumPy ----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PairWorkload:
@@ -155,10 +183,13 @@ class PairWorkload:
         return 1e9 / (n * n if self.grid else n)
 
 
-def run_pair(work: PairWorkload, n: int, world, integrator: str, forms, timer: Timer, np_timer: Timer) -> list:
-    """Time the engine (``work.ticks`` per repeat) and each NumPy form of ``forms`` (``np_ticks``) on
-    the same start state, after checking them against each other after ``work.check_ticks`` ticks.
-    The engine's ``vs_numpy`` is against the fastest NumPy form."""
+def run_pair(work: PairWorkload, n: int, world, integrator: str, forms, timer: Timer, np_timer: Timer,
+             params: dict | None = None, peer_classes=()) -> list:
+    """Time the engine (``work.ticks`` per repeat), each NumPy form of ``forms`` (``np_ticks``) and
+    each peer of ``peer_classes`` (see ``peers``; built from ``params``) on the same start state,
+    after checking them against the engine after ``work.check_ticks`` ticks. The engine and the
+    peers are timed in ``ROUNDS`` interleaved rounds (the machine's load drifts), NumPy once. The
+    engine's ``vs_numpy`` is against the fastest NumPy form, ``vs_<peer>`` against each peer."""
     world.integrator = integrator
     damp = work.damping ** DT
     x0 = world.positions().astype(np.float32)
@@ -173,23 +204,45 @@ def run_pair(work: PairWorkload, n: int, world, integrator: str, forms, timer: T
         for _ in range(work.check_ticks):
             np_step(fn, x, v, integrator, DT, damp)
         errors.append(state_error(world, x, v))
+    peers = []
+    for cls in peer_classes:
+        start = time.perf_counter()
+        peer = cls(work.name, integrator, params, x0, v0, DT, damp)
+        peer.step(work.check_ticks)
+        peer.sync()
+        peers.append((peer, time.perf_counter() - start, state_error(world, *peer.state())))
+        peer.load(x0, v0)
     world.respawn(np.arange(world.count), x0, v0)
 
     size, per_tick = work.size(n), work.per_tick(n, integrator)
-    times = timer(lambda: [world.tick(DT) for _ in range(work.ticks)]) / work.ticks
-    engine = Result(work.name, "engine", integrator, size, work.unit, *summary(times, per_tick), timer.repeats,
-                    compile_s)
-    out = [engine]
+    round_timer = Timer(max(2, -(-timer.repeats // ROUNDS)))
+    times, peer_times = [], [[] for _ in peers]
+    for _ in range(ROUNDS):
+        times.append(round_timer(lambda: [world.tick(DT) for _ in range(work.ticks)]) / work.ticks)
+        for (peer, _, _), acc in zip(peers, peer_times):
+            acc.append(round_timer(lambda: (peer.step(work.ticks), peer.sync())) / work.ticks)
+    engine = Result(work.name, "engine", integrator, size, work.unit, *summary(np.concatenate(times), per_tick),
+                    ROUNDS * round_timer.repeats, compile_s)
+    out, numpy_rows = [engine], []
     for (label, fn), err in zip(forms, errors):
         x, v = x0.copy(), v0.copy()
         np_times = np_timer(lambda: [np_step(fn, x, v, integrator, DT, damp) for _ in range(work.np_ticks)],
                             warmup=0) / work.np_ticks
-        out.append(Result(work.name, label, integrator, size, work.unit, *summary(np_times, per_tick),
-                          np_timer.repeats, extra={"max_rel_diff": err, "agrees": bool(err <= CHECK_TOL)}))
-        if err > CHECK_TOL:
-            print(f"bench: {work.name}/{integrator}: {label} and the engine differ by {err:.3g} (> {CHECK_TOL})",
-                  file=sys.stderr)
-    engine.extra["vs_numpy"] = min(r.value for r in out[1:]) / engine.value
+        numpy_rows.append(Result(work.name, label, integrator, size, work.unit, *summary(np_times, per_tick),
+                                 np_timer.repeats, extra={"max_rel_diff": err, "agrees": bool(err <= CHECK_TOL)}))
+    out += numpy_rows
+    for (peer, peer_compile, err), acc in zip(peers, peer_times):
+        row = Result(work.name, peer.label, integrator, size, work.unit, *summary(np.concatenate(acc), per_tick),
+                     ROUNDS * round_timer.repeats, peer_compile, extra={"max_rel_diff": err,
+                                                                        "agrees": bool(err <= CHECK_TOL)})
+        out.append(row)
+        engine.extra[f"vs_{peer.label}"] = row.value / engine.value
+        peer.close()
+    for r in out[1:]:
+        if not r.extra["agrees"]:
+            print(f"bench: {work.name}/{integrator}: {r.impl} and the engine differ by {r.extra['max_rel_diff']:.3g} "
+                  f"(> {CHECK_TOL})", file=sys.stderr)
+    engine.extra["vs_numpy"] = min(r.value for r in numpy_rows) / engine.value
     engine.extra["max_rel_diff"] = max(errors)
     return out
 

@@ -9,12 +9,14 @@ import numpy as np
 import taichi as ti
 
 import taichi_quantum as tq
-from taichi_quantum.builders import every_generator_world, sheet_positions, sheet_springs
+from taichi_quantum.builders import GRAVITY, TICK, every_generator_world, oscillator_bank, sheet_positions, sheet_springs
+from taichi_quantum.integrators import REGISTRY
 from taichi_quantum.reference import Reference
 
 from .baselines import charges_accel, fountain_accel, pairs_accel, springs_accel
-from .harness import CHECK_TICKS, CHECK_TOL, DT, PairWorkload, Result, Timer, compile_world, run_pair, \
-    state_error, summary
+from .harness import CHECK_TICKS, CHECK_TOL, DT, BareLaunch, PairWorkload, Result, Timer, compile_world, \
+    run_pair, state_error, summary
+from .peers import peers
 
 f32 = np.float32
 SMALL_PARTICLES = 10
@@ -31,7 +33,8 @@ def setup_fountain(n: int, integrator: str):
     world = tq.World(capacity=n, dim=2, integrator=integrator, damping=FOUNTAIN.damping, delta=DT)
     ids = world.add_particles(x, v, masses=mass)
     world.add(tq.Drag(ids, k1=k1, k2=k2))
-    return world, [("numpy", fountain_accel(k1.astype(f32), k2.astype(f32), (1.0 / mass).astype(f32)))]
+    params = {"gravity": GRAVITY, "inv_mass": 1.0 / mass, "k1": k1, "k2": k2}
+    return world, [("numpy", fountain_accel(k1.astype(f32), k2.astype(f32), (1.0 / mass).astype(f32)))], params
 
 
 def setup_springs(side: int, integrator: str):
@@ -48,9 +51,11 @@ def setup_springs(side: int, integrator: str):
     for _ in range(20):
         world.tick(DT)
     anchors, inv_m = x[top].astype(f32), f32(1.0 / mass)
+    params = {"gravity": GRAVITY, "pairs": pairs, "stiffness": stiffness, "rest": spacing, "fixed": top,
+              "anchors": x[top], "inv_mass": 1.0 / mass}
     return world, [("numpy", springs_accel(side, f32(stiffness), f32(spacing), anchors, inv_m)),
                    ("numpy-pairs", pairs_accel(pairs, side * side, f32(stiffness), f32(spacing), top, anchors,
-                                               inv_m))]
+                                               inv_m))], params
 
 
 def setup_charges(n: int, integrator: str):
@@ -62,7 +67,7 @@ def setup_charges(n: int, integrator: str):
     world = tq.World(capacity=n, dim=2, integrator=integrator, gravity_enabled=False, delta=DT)
     ids = world.add_particles(x, masses=1.0, charges=q)
     world.add(tq.Magnetism(ids, k=k, eps=eps))
-    return world, [("numpy", charges_accel(q.astype(f32), k, eps))]
+    return world, [("numpy", charges_accel(q.astype(f32), k, eps))], {"charges": q, "k": k, "eps": eps}
 
 
 FOUNTAIN = PairWorkload("fountain", setup_fountain, "ns/particle-step", ticks=10, np_ticks=3, damping=0.99)
@@ -76,10 +81,10 @@ PAIR_WORKLOADS = {w.name: w for w in (FOUNTAIN, SPRINGS, CHARGES)}
 def bench_pair(work: PairWorkload, n: int, integrators, timer: Timer, np_timer: Timer) -> list:
     """One world of ``work`` (size ``n``), timed against NumPy with each integrator in turn."""
     out = []
-    world, forms = work.setup(n, integrators[0])
+    world, forms, params = work.setup(n, integrators[0])
     with world:
         for integrator in integrators:
-            out += run_pair(work, n, world, integrator, forms, timer, np_timer)
+            out += run_pair(work, n, world, integrator, forms, timer, np_timer, params, peers(work.name, integrator))
     return out
 
 
@@ -102,6 +107,100 @@ def bench_small(timer: Timer, np_timer: Timer) -> list:
                                             "note": "taichi_quantum.reference (float64)"})
     engine.extra.update(vs_numpy=numpy.value / engine.value, max_rel_diff=err)
     return [engine, numpy]
+
+
+# -- the launch overhead (issue 11) ------------------------------------------------------------------
+OVERHEAD_TICKS = 1000  # ticks per run() call
+OVERHEAD_TICK_LOOP = 200  # tick() calls per timed repeat of the "before" rows
+OVERHEAD_LAUNCHES = 1000  # bare launches per timed repeat
+BANK = 256  # the studies' oscillator bank
+FRAME = 1 / 60  # the springs scene's frame; its default delta is TICK = 1/240 (4 ticks a frame)
+#: Targets: per tick (small, bank) or per frame (springs scene), in bare launches.
+OVERHEAD_TARGETS = {"small": 0.1, "bank": 0.3, "springs frame": 2.0}
+
+
+def springs_scene_world():
+    """The springs scene's default world (scenes/springs.py with 1,000 particles, its defaults):
+    a 36 x 27 sheet with shear springs (k = 300 N/m, 0.02 kg each) over 3 m, 7 pins (1,000 N/m), the
+    mouse spring (k = 0), RK4, delta 1/240, damping 0.5, a divergence check every 4 ticks."""
+    cols, rows, width, top = 36, 27, 3.0, 1.2
+    x0 = sheet_positions(cols, rows, spacing=width / (cols - 1)) + (-width / 2, top)
+    world = tq.World(capacity=rows * cols, dim=2, integrator="rk4", delta=TICK, damping=0.5, check_every=4)
+    world.add_particles(x0, masses=0.02)
+    world.add(tq.Spring(sheet_springs(cols, rows), stiffness=300.0))
+    pins = np.unique(np.r_[np.arange(0, cols, max(1, (cols - 1) // 6)), cols - 1])
+    world.add(tq.FixedSpring(pins, anchors=x0[pins], stiffness=1000.0))
+    world.add(tq.FixedSpring([0], anchors=x0[:1], stiffness=0.0))
+    return world
+
+
+def _before_after(name, integrator, size, world, launch, timer, ticks_per, after, before, unit, target):
+    """The "before" row (``before()``: tick() calls, ``ticks_per[0]`` ticks or frames per call of it)
+    and the "after" row (``after()``: one run()/simulate() call, ``ticks_per[1]``), per tick or
+    frame, from the same start state (reset untimed before every repeat). ``launch()`` times the bare
+    launch just before, so each ratio compares numbers taken under the same load."""
+    x0, v0 = world.positions(), world.velocities()
+    compile_s = compile_world(world)
+
+    def reset():
+        world.respawn(np.arange(world.count), x0, v0)
+    launch_us = launch()
+    rows = []
+    for kind, fn, per in (("before", before, ticks_per[0]), ("after", after, ticks_per[1])):
+        times = timer(fn, setup=reset) / per
+        r = Result("overhead", "tick()" if kind == "before" else name, integrator, size, unit,
+                   *summary(times, 1e6), timer.repeats, compile_s if kind == "before" else None)
+        r.extra.update(kind=kind, vs_launch=r.value / launch_us, launch_us=launch_us, target=target)
+        rows.append(r)
+    return rows
+
+
+def bench_overhead(timer: Timer) -> list:
+    """Issue 11's workload: a bare kernel launch, then per tick (per frame for the springs scene)
+    the cost of tick() calls ("before") and of one run()/simulate() ("after"), as ratios to it. The
+    launch is timed again before each world (the machine's load drifts); its row gives the median of
+    all those timings and each row's ratio uses the one taken next to it."""
+    bare = BareLaunch()
+    bare.launch(1.0)
+    launch_times = []
+
+    def launch():
+        times = timer(lambda: [bare.launch(1.0) for _ in range(OVERHEAD_LAUNCHES)]) / OVERHEAD_LAUNCHES
+        launch_times.extend(times)
+        return float(np.median(times)) * 1e6
+    out = []
+    loop = (OVERHEAD_TICK_LOOP, OVERHEAD_TICKS)
+    with every_generator_world(SMALL_PARTICLES, "rk4") as world:
+        out += _before_after("run()", "rk4", f"{SMALL_PARTICLES}, all generators", world, launch, timer, loop,
+                             lambda: world.run(OVERHEAD_TICKS, DT),
+                             lambda: [world.tick(DT) for _ in range(OVERHEAD_TICK_LOOP)],
+                             "µs/tick", OVERHEAD_TARGETS["small"])
+    explicit = [name for name in tq.INTEGRATORS if not REGISTRY[name].implicit]
+    for integrator in explicit:  # w in [1, 10] rad/s: w * TICK <= 0.042, stable for every explicit scheme
+        world, _ = oscillator_bank(np.linspace(1.0, 10.0, BANK), integrator)
+        with world:
+            out += _before_after("run()", integrator, f"{BANK} oscillators", world, launch, timer, loop,
+                                 lambda: world.run(OVERHEAD_TICKS),
+                                 lambda: [world.tick(TICK) for _ in range(OVERHEAD_TICK_LOOP)],
+                                 "µs/tick", OVERHEAD_TARGETS["bank"])
+    with springs_scene_world() as world:
+        ticks, frames = round(FRAME / TICK), 25
+        rows = _before_after("simulate()", "rk4", f"{world.count} springs scene, {ticks} ticks/frame", world,
+                             launch, timer, (frames, frames),
+                             lambda: [world.simulate(FRAME) for _ in range(frames)],
+                             lambda: [world.tick(TICK) for _ in range(ticks * frames)],
+                             "µs/frame", OVERHEAD_TARGETS["springs frame"])
+        # A frame's physics alone: the same ticks with the divergence checks off, 100 frames' worth
+        # in one run() (one launch over 400 ticks); the fastest repeat (the least disturbed).
+        world.check_every = 0
+        x0, v0 = world.positions(), world.velocities()
+        physics = timer(lambda: world.run(100 * ticks), setup=lambda: world.respawn(np.arange(world.count), x0, v0))
+        rows[1].extra.update(physics_us=float(physics.min()) / 100 * 1e6, ticks_per_frame=ticks)
+        out += rows
+    bare.close()
+    launch_row = Result("overhead", "launch", "-", "1 scalar, 16-element loop", "µs/launch",
+                        *summary(np.array(launch_times), 1e6), len(launch_times), extra={"kind": "launch"})
+    return [launch_row] + out
 
 
 # -- kernel profile ----------------------------------------------------------------------------------
