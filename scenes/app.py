@@ -89,6 +89,8 @@ class Scene:
     #: The world's cap on the ticks of one frame: 12 ticks of 1/240 s keep real time down to 20 frames/s;
     #: a slower frame runs 12 and the world drops (and counts) the rest: slow motion, never a spiral.
     max_ticks_per_frame = 12
+    exploded_views = EXPLODED_VIEWS  # see explosion_check; the painter keeps the last frame within it
+    reset_requested = False  # set by ``handle`` to have the app reset (clearing a divergence alert)
     script: dict = {}  # default scripted input of headless runs
 
     def __init__(self, options: Options):
@@ -126,6 +128,24 @@ class Scene:
 
     def draw(self, renderer) -> None:
         raise NotImplementedError
+
+    def time_scale(self) -> float:
+        """Simulated seconds per clock second the scene asks for (1: real time; the springs slow an
+        unstable integrator down so its growth can be watched)."""
+        return 1.0
+
+    def energy_every_frame(self) -> bool:
+        """Whether a window's HUD should update the energy every frame (default every 10th)."""
+        return False
+
+    def divergence_alert(self, what: str, tick: int, time_s: float) -> str:
+        """The on-screen alert after a divergence: ``what`` was found at ``tick`` (``time_s`` s)."""
+        return textwrap.fill(f"SIMULATION DIVERGED at t = {time_s:.3g} s (tick {tick}): {what}", 56) + \
+            "\npress r to reset"
+
+    def divergence_message(self, what: str, tick: int, time_s: float) -> str:
+        """One line for stderr off screen (the same figures as the alert)."""
+        return f"simulation diverged at tick {tick} (t = {time_s:.6g} s): {what}"
 
     def hud(self) -> list:
         """Scene-specific HUD lines."""
@@ -272,8 +292,7 @@ class App:
             self.ticks = self.world.simulate(frame_dt)
             self.scene.after_simulate()
         except tq.SimulationDiverged as err:
-            self.alert = textwrap.fill(f"SIMULATION DIVERGED: {err.cause}", 56) + "\npress r to reset"
-            self.diverged_message = str(err)
+            self.diverged(f"{err.cause}", err.tick, err.time)
         return (time.perf_counter() - start) * 1e3
 
     def check_energy(self, saving: bool) -> None:
@@ -282,12 +301,18 @@ class App:
         if not self.scene.energy_meaningful or self.alert:
             self.energy = None
             return
-        if not (saving if self.args.offscreen else self.frame % 10 == 0 or self.energy is None):
+        every = self.frame % 10 == 0 or self.energy is None or self.scene.energy_every_frame()
+        if not (saving if self.args.offscreen else every):
             return
         self.energy = self.world.energy()
         if not math.isfinite(self.energy["total"]):
-            self.alert = "SIMULATION DIVERGED: the energy is not finite\npress r to reset"
-            self.diverged_message = "simulation diverged: the energy is not finite"
+            self.diverged("the energy is not finite", self.world.ticks, self.world.tick_time)
+
+    def diverged(self, what: str, tick: int, time_s: float) -> None:
+        """Stop simulating and say so: on screen (the scene's alert; the last sane frame stays) and,
+        off screen, on stderr."""
+        self.alert = self.scene.divergence_alert(what, tick, time_s)
+        self.diverged_message = self.scene.divergence_message(what, tick, time_s)
 
     def frame_path(self, inp: InputState) -> str | None:
         a = self.args
@@ -312,10 +337,14 @@ class App:
                 break
             pointer = self.scene.view.to_world(inp.pointer)
             self.scene.handle(inp, pointer, self.over_hud(inp.pointer))
+            if self.scene.reset_requested:
+                self.scene.reset_requested = False
+                self.reset()
             now = time.perf_counter()
             wall_dt, last = now - last, now
             # the first window frame follows the start-up (compiling), not a frame of the scene
             frame_dt = OFFSCREEN_FRAME_DT if a.offscreen or self.frame == 0 else max(wall_dt, 1e-4)
+            frame_dt *= self.scene.time_scale()
             if self.world.delta is None:
                 frame_dt = min(frame_dt, MAX_FRAME_DT)
             self.frame_dt = frame_dt
@@ -353,18 +382,17 @@ class App:
         if not self.repaint:
             return
         self.repaint = False
+        limit = self.scene.exploded_views if self.scene.explosion_check else math.inf
+        self.scene.painter.limit = limit  # beyond it the painter keeps the last frame on screen
         extent = self.scene.paint(self.sim_dt)
-        if self.scene.explosion_check and extent > EXPLODED_VIEWS and self.alert is None:
-            self.alert = (f"SIMULATION DIVERGED: particles are {extent:.3g} view sizes\naway (exploding)\n"
-                          "press r to reset")
-            self.diverged_message = (f"simulation diverged at tick {self.world.ticks}: particles are "
-                                     f"{extent:.3g} view sizes from the view (the energy is exploding)")
+        if extent > limit and self.alert is None:
+            self.diverged(f"particles are {extent:.3g} view sizes from the view (exploding)", self.world.ticks,
+                          self.world.tick_time)
 
     def draw(self, path: str | None) -> None:
         r = self.renderer
         r.begin(self.scene.background)
-        if self.alert is None:
-            self.scene.draw(r)
+        self.scene.draw(r)  # after a divergence: the last frame the painter kept
         if self.show_hud or self.alert:
             r.hud(self.hud_lines() if self.show_hud else [], self.alert,
                   self.common_widgets if self.show_hud else None)

@@ -126,8 +126,8 @@ class Charges(Scene):
         if strength != self.strength:
             self.strength = strength
             self.set_sign(self.sign)
-        damping = ui.slider_float("damping", self.world.damping, 0.0, 1.0)
-        if damping != self.world.damping:
+        damping = round(ui.slider_float("damping (velocity kept /s)", self.world.damping, 0.0, 1.0), 3)
+        if damping != round(self.world.damping, 3):  # the slider's ends are exactly 0 and 1
             self.world.damping = damping
         self.walls = ui.checkbox("walls (w)", self.walls)
         for label, sign in (("pointer + (LMB)", 1), ("pointer - (RMB)", -1), ("uncharge (MMB)", 0)):

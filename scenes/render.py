@@ -120,7 +120,12 @@ class Painter:
         self.marker_pos = ti.Vector.field(2, ti.f32)
         self.marker_colour = ti.Vector.field(3, ti.f32)
         fb.dense(ti.i, 1).place(self.marker_pos, self.marker_colour)
+        self._extent = ti.field(ti.f32)
+        fb.place(self._extent)
         self._tree = fb.finalize()
+        #: ``paint`` leaves the last frame on screen (positions and colours) when a particle lies
+        #: more than this many view sizes from the view's centre: a blow-up shows its last sane frame.
+        self.limit = float("inf")
         # one upload kernel: Taichi compiles from_numpy and element writes once per field
         self._upload(np.asarray(palette, np.float32),
                      np.asarray(gradient if gradient is not None else [(0, 0, 0)] * 3, np.float32),
@@ -163,31 +168,38 @@ class Painter:
             c = self.gradient[1] + (self.gradient[2] - self.gradient[1]) * (t - ti.f32(1.0))
         return c
 
+    def paint(self, src, n: int, ox: float, oy: float, sx: float, sy: float, mode: int, now: float,
+              inv_dt: float, scale: float) -> float:
+        """Fill pos/colour from ``src`` (the world's render field) unless a particle lies beyond
+        ``limit`` view sizes (then the last frame stays); return the largest distance of a particle
+        from the view centre in view sizes (1e6 for a non-finite one), for the explosion check."""
+        return self._paint(src, n, ox, oy, sx, sy, mode, now, inv_dt, scale, min(self.limit, 1e30))
+
     @ti.kernel
-    def paint(self, src: ti.template(), n: ti.i32, ox: ti.f32, oy: ti.f32, sx: ti.f32, sy: ti.f32,
-              mode: ti.i32, now: ti.f32, inv_dt: ti.f32, scale: ti.f32) -> ti.f32:
-        """Fill pos/colour; return the largest distance of a particle from the view centre in view
-        sizes (1e6 for a non-finite one), for the scene's explosion check."""
-        extent = ti.f32(0.0)
+    def _paint(self, src: ti.template(), n: ti.i32, ox: ti.f32, oy: ti.f32, sx: ti.f32, sy: ti.f32,
+               mode: ti.i32, now: ti.f32, inv_dt: ti.f32, scale: ti.f32, limit: ti.f32) -> ti.f32:
+        self._extent[None] = 0.0
+        for i in range(n):  # first the extent, so a blown-up state never overwrites the last frame
+            p = src[i]
+            d = ti.max(ti.abs((p.x - ox) * sx - ti.f32(0.5)), ti.abs((p.y - oy) * sy - ti.f32(0.5)))
+            if not d < ti.f32(1e6):  # also true for NaN
+                d = ti.f32(1e6)
+            ti.atomic_max(self._extent[None], d)
         for i in range(self.capacity):
-            if i < n:
-                p = src[i]
-                u = ti.Vector([(p.x - ox) * sx, (p.y - oy) * sy])
-                self.pos[i] = u
-                if mode == 0:
-                    self.colour[i] = self.palette[self.kind[i]]
-                elif mode == 1:
-                    self.colour[i] = self.ramp((now - self.birth[i]) / scale)
+            if self._extent[None] <= limit:
+                if i < n:
+                    p = src[i]
+                    self.pos[i] = ti.Vector([(p.x - ox) * sx, (p.y - oy) * sy])
+                    if mode == 0:
+                        self.colour[i] = self.palette[self.kind[i]]
+                    elif mode == 1:
+                        self.colour[i] = self.ramp((now - self.birth[i]) / scale)
+                    else:
+                        self.colour[i] = self.ramp((p - self.prev[i]).norm() * inv_dt / scale)
+                    self.prev[i] = p
                 else:
-                    self.colour[i] = self.ramp((p - self.prev[i]).norm() * inv_dt / scale)
-                self.prev[i] = p
-                d = ti.max(ti.abs(u.x - ti.f32(0.5)), ti.abs(u.y - ti.f32(0.5)))
-                if not d < ti.f32(1e6):  # also true for NaN
-                    d = ti.f32(1e6)
-                ti.atomic_max(extent, d)
-            else:
-                self.pos[i] = ti.Vector([-10.0, -10.0], ti.f32)
-        return extent
+                    self.pos[i] = ti.Vector([-10.0, -10.0], ti.f32)
+        return self._extent[None]
 
     def mark(self, screen_xy=None, colour=(1.0, 1.0, 1.0)) -> None:
         """Show the marker at window coordinates ``screen_xy`` (None hides it off the canvas)."""

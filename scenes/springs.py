@@ -16,6 +16,9 @@ from .cli import main
 from .render import Painter
 
 FREE, PINNED, DRAGGED = 0, 1, 2
+#: While the integrator is unstable at the network's z the scene runs this much slower than real
+#: time, so the growth the course wants to show can be watched before the divergence check ends it.
+UNSTABLE_TIME_SCALE = 0.05
 #: Power iterations for the network's highest mode (a fixed count keeps the start-up short; the
 #: estimate approaches the eigenvalue from below, 0.5 % low at the default 1,000 particles).
 MODE_ITERATIONS = 150
@@ -42,6 +45,7 @@ class Springs(Scene):
     default_stiffness, default_pin_stiffness, default_drag_stiffness = 300.0, 1000.0, 100.0
     default_damping = 0.5
     radius_px = 2.2
+    exploded_views = 3.0  # a cloth this far out has blown up: the painter keeps the frame before
 
     @classmethod
     def integrator_keys(cls) -> tuple:
@@ -54,6 +58,7 @@ class Springs(Scene):
         return (("LMB drag", "pull the nearest particle with a spring to the pointer"),
                 (f"1-{len(cls.integrator_keys())}", f"integrator: {names} (also buttons)"),
                 ("n / b", "next / previous integrator"),
+                ("u", "back to the last stable parameters (after a blow-up), particles reset"),
                 ("down / up or [ / ]", "spring stiffness / 1.25, x 1.25 (also sliders: network, pins, mouse)"),
                 ("left / right or , / .", "damping: keep less / more velocity per second (also a slider)"))
 
@@ -82,6 +87,9 @@ class Springs(Scene):
         self.stiffness, self.pin_stiffness = self.default_stiffness, self.default_pin_stiffness
         self.drag_stiffness = self.default_drag_stiffness
         self.dragged = -1
+        self.last_stable = self.parameters()
+        if not self.stable():  # started unstable (--integrator euler): the defaults are the stable set
+            self.last_stable.update(integrator=self.default_integrator, damping=self.default_damping)
 
     def reset(self) -> None:
         self.release()
@@ -114,10 +122,90 @@ class Springs(Scene):
             if self.dragged >= 0:
                 self.mouse.stiffness = drag
 
+    # -- stability ------------------------------------------------------------------------------------
+    def parameters(self) -> dict:
+        """What the user changes: spring constants, damping, integrator (``u`` restores a stable set)."""
+        return {"stiffness": self.stiffness, "pin_stiffness": self.pin_stiffness,
+                "drag_stiffness": self.drag_stiffness, "damping": self.world.damping,
+                "integrator": self.world.integrator}
+
+    def restore(self, params: dict) -> None:
+        self.set_stiffness(network=params["stiffness"], pins=params["pin_stiffness"], drag=params["drag_stiffness"])
+        self.world.damping = params["damping"]
+        self.world.integrator = params["integrator"]
+
+    def z(self) -> float | None:
+        """omega_max * delta of the network, its pins and the mouse spring (Weyl's bound adds them);
+        the network's part comes from ``builders.highest_frequency``, computed once at start. The
+        HUD, the alert and the stderr message all use this one figure."""
+        if self.world.delta is None:
+            return None
+        drag = self.drag_stiffness if self.dragged >= 0 else 0.0
+        omega2 = (self.stiffness * self.lambda_unit + self.pin_stiffness + drag) / self.mass
+        return math.sqrt(omega2) * self.world.delta
+
+    def stability_limit(self) -> float:
+        """The largest stable z of the current integrator at the current damping.
+
+        Damping multiplies the velocity by ``c = damping ** delta`` each tick, which changes some
+        bounds (docs/theory.md#damping-and-stability): semi-implicit Euler is stable for
+        ``z^2 <= 2 (1 + c)`` (docs/theory.md#damped-semi-implicit-euler), from 2 without damping
+        down to ``sqrt(2)`` at damping 0, where each tick is gradient descent with step ``dt^2/m``
+        (docs/theory.md#damping-zero); leapfrog for ``c z^2 <= 2 (1 + c)``; explicit Euler for
+        ``z^2 <= (1 - c)/c`` and midpoint for ``z^4 <= 4 (1 - c)/c`` (c >= 1/2); Verlet and
+        Forest-Ruth keep their limits, and RK4 keeps its undamped 2.83 (damping raises it a little).
+        """
+        name, limit = self.world.integrator, tq.STABILITY_LIMIT.get(self.world.integrator, math.inf)
+        c = self.world.damping ** (self.world.delta or 0.0)
+        if name == "semi_implicit_euler":
+            return math.sqrt(2 * (1 + c))
+        if name == "leapfrog":
+            return math.sqrt(2 * (1 + c) / c) if c > 0 else math.inf
+        if name == "euler":
+            return math.sqrt((1 - c) / c) if c > 0 else math.inf
+        if name == "midpoint" and c >= 0.5:
+            return (4 * (1 - c) / c) ** 0.25
+        return limit
+
+    def stable(self) -> bool:
+        z = self.z()
+        return z is None or z <= self.stability_limit()
+
+    def time_scale(self) -> float:
+        return 1.0 if self.stable() else UNSTABLE_TIME_SCALE
+
+    def energy_every_frame(self) -> bool:
+        return not self.stable()
+
+    def after_simulate(self) -> None:
+        if self.stable():
+            self.last_stable = self.parameters()
+
+    def divergence_alert(self, what: str, tick: int, time_s: float) -> str:
+        z, limit, name = self.z(), self.stability_limit(), self.world.integrator
+        lines = [f"SIMULATION DIVERGED at t = {time_s:.3g} s (tick {tick})"]
+        if z is not None:
+            lines.append(f"z = w_max dt = {z:.2f}, {name}'s limit {limit:.3g}")
+        helps = ["lower the stiffness (down)", "a smaller --delta"]
+        if name != "implicit_euler":
+            helps.append(f"implicit_euler (key {self.integrator_keys().index('implicit_euler') + 1})")
+        lines += ["would help: " + ", ".join(helps), "press r to reset the particles,",
+                  "u for the last stable parameters"]
+        return "\n".join(lines)
+
+    def divergence_message(self, what: str, tick: int, time_s: float) -> str:
+        z = self.z()
+        zs = f"z = w_max dt = {z:.2f} above {self.world.integrator}'s limit {self.stability_limit():.3g}; " \
+            if z is not None and not self.stable() else ""
+        return f"simulation diverged at tick {tick} (t = {time_s:.6g} s): {zs}{what}"
+
     def handle(self, inp, pointer, over_hud) -> None:
         keys = self.integrator_keys()
         for key in inp.pressed:
-            if key == "LMB" and not over_hud and self.world.count:
+            if key == "u":
+                self.restore(self.last_stable)
+                self.reset_requested = True
+            elif key == "LMB" and not over_hud and self.world.count:
                 self.grab(pointer)
             elif key.isdigit() and 1 <= int(key) <= len(keys):
                 self.world.integrator = keys[int(key) - 1]
@@ -149,22 +237,17 @@ class Springs(Scene):
         renderer.circles(self.painter, self.world.count, self.radius_px)
         renderer.marker(self.painter, 5.0)
 
-    def z(self) -> float | None:
-        """omega_max * delta of the network, its pins and the mouse spring (Weyl's bound adds them)."""
-        if self.world.delta is None:
-            return None
-        drag = self.drag_stiffness if self.dragged >= 0 else 0.0
-        omega2 = (self.stiffness * self.lambda_unit + self.pin_stiffness + drag) / self.mass
-        return math.sqrt(omega2) * self.world.delta
-
     def hud(self) -> list:
         keys = self.integrator_keys()
-        limit = tq.STABILITY_LIMIT.get(self.world.integrator)
+        limit = self.stability_limit()
         z = self.z()
         lines = [f"integrator: keys 1-{len(keys)}, n / b", f"springs {self.stiffness:.0f} N/m (up/down)",
                  f"pins {self.pin_stiffness:.0f}, mouse {self.drag_stiffness:.0f} N/m"]
-        if z is not None and limit is not None:
-            lines.append(f"z = w_max dt = {z:.2f}: {'stable' if z <= limit else 'UNSTABLE'} (limit {limit:.3g})")
+        if z is not None:
+            lines.append(f"z = w_max dt = {z:.2f}: {'stable' if z <= limit else 'UNSTABLE'} "
+                         f"(limit {limit:.3g} at damping {self.world.damping:.2f})")
+            if z > limit:
+                lines.append(f"slowed down x{UNSTABLE_TIME_SCALE:g} to watch the growth")
         lines += [f"damping {self.world.damping:.2f} (left/right)",
                   f"dragging particle {self.dragged}" if self.dragged >= 0 else "LMB: drag a particle"]
         return lines
@@ -173,8 +256,8 @@ class Springs(Scene):
         self.set_stiffness(network=ui.slider_float("springs N/m", self.stiffness, 1.0, 3000.0),
                            pins=ui.slider_float("pins N/m", self.pin_stiffness, 1.0, 5000.0),
                            drag=ui.slider_float("mouse N/m", self.drag_stiffness, 1.0, 500.0))
-        damping = ui.slider_float("damping", self.world.damping, 0.0, 1.0)
-        if damping != self.world.damping:
+        damping = round(ui.slider_float("damping (velocity kept /s)", self.world.damping, 0.0, 1.0), 3)
+        if damping != round(self.world.damping, 3):  # the slider's ends are exactly 0 and 1
             self.world.damping = damping
         for i, name in enumerate(self.integrator_keys()):
             if ui.button(f"{i + 1} {name}{' *' if name == self.world.integrator else ''}"):
@@ -185,6 +268,7 @@ class Springs(Scene):
         anchor = self.mouse.anchors[0]
         xd = self.world.positions()[self.dragged] if held else (math.nan, math.nan)
         return {"integrator": self.world.integrator, "stiffness": self.stiffness, "damping": self.world.damping,
+                "z": round(self.z() or math.nan, 6), "limit": round(self.stability_limit(), 6), "stable": int(self.stable()),
                 "dragged": self.dragged, "anchor_x": round(float(anchor[0]), 5), "anchor_y": round(float(anchor[1]), 5),
                 "dragged_x": round(float(xd[0]), 5), "dragged_y": round(float(xd[1]), 5)}
 

@@ -240,6 +240,7 @@ def effects(name: str) -> dict:
     names = list(tq.INTEGRATORS)
     digits = {str(k + 1): (lambda n: lambda b, a: a["integrator"] == n)(n) for k, n in enumerate(names[:9])}
     return common | damping | digits | {
+        "u": lambda b, a: int(a["resets"]) == int(b["resets"]) + 1 and a["stable"] == "1",
         "n": lambda b, a: a["integrator"] == names[(names.index(b["integrator"]) + 1) % len(names)],
         "b": lambda b, a: a["integrator"] == names[(names.index(b["integrator"]) - 1) % len(names)],
         "down": scaled("stiffness", 1 / 1.25), "[": scaled("stiffness", 1 / 1.25),

@@ -233,14 +233,53 @@ def test_springs_mouse_drags_the_network(offscreen, tmp_path):
     assert f"1-{len(tq.INTEGRATORS[:9])}" in dict(Springs.controls)
 
 
-def test_springs_divergence_is_reported_and_exits_nonzero(offscreen, capsys):
-    r = offscreen(Springs, "--frames", "60", "--every", "1", "--integrator", "euler")
+def test_springs_divergence_is_a_lesson(offscreen, capsys):
+    """Explicit Euler on the cloth: slowed down so its growth shows (the energy climbs over many
+    frames), then stopped with the last sane frame kept, one z figure in the HUD, the alert and
+    stderr, advice, and u back to the last stable parameters."""
+    r = offscreen(Springs, "--frames", "400", "--every", "400", "--integrator", "euler")
     assert r.status == 1
-    assert r.rows[-1]["diverged"] == "1" and len(r.rows) < 60
-    assert "diverged" in capsys.readouterr().err
-    assert "DIVERGED" in r.app.alert and "press r" in r.app.alert
-    r.app.reset()  # r: the particles are back at rest, finite
-    assert r.app.alert is None and np.all(np.isfinite(r.scene.world.positions()))
+    rows = r.rows
+    assert rows[-1]["diverged"] == "1" and 60 < len(rows) < 400  # more than a second of frames of growth
+    assert float(rows[-2]["sim_ratio"]) < 0.1 and rows[-2]["stable"] == "0"
+    z = r.scene.z()
+    figure = f"z = w_max dt = {z:.2f}"
+    assert figure in capsys.readouterr().err and figure in r.app.alert
+    assert any(line.startswith(figure) for line in r.app.hud_lines())
+    assert "DIVERGED" in r.app.alert and "press r" in r.app.alert and "implicit_euler" in r.app.alert
+    # the painter kept the last frame within the springs' limit: finite, near the view
+    pos = r.scene.painter.pos.to_numpy()[:r.scene.world.count]
+    assert np.all(np.isfinite(pos)) and np.abs(pos - 0.5).max() <= Springs.exploded_views
+    # u: the last stable parameters (the defaults here) and fresh particles
+    r.scene.handle(InputState(pressed=("u",)), np.zeros(2), False)
+    assert r.scene.reset_requested and r.scene.world.integrator == Springs.default_integrator
+    r.app.reset()
+    assert r.app.alert is None and r.scene.stable() and np.all(np.isfinite(r.scene.world.positions()))
+
+
+def test_springs_stability_line_accounts_for_damping():
+    """docs/theory.md#damped-semi-implicit-euler: z^2 <= 2 (1 + c), c = damping ** dt; five presses
+    of left from 0.5 land on exactly 0, where the bound is sqrt(2) (gradient descent)."""
+    scene = Springs(app.Options(particles=150, integrator="semi_implicit_euler", delta=1 / 240, size=(200, 150)))
+    try:
+        assert scene.stability_limit() == pytest.approx(np.sqrt(2 * (1 + 0.5 ** (1 / 240))))
+        for _ in range(5):
+            scene.handle(InputState(pressed=("left",)), np.zeros(2), False)
+        assert scene.world.damping == 0.0
+        assert scene.stability_limit() == pytest.approx(np.sqrt(2))
+        scene.world.damping = 1.0
+        assert scene.stability_limit() == pytest.approx(2.0)
+        k = ((1.7 * 240) ** 2 * scene.mass - scene.pin_stiffness) / scene.lambda_unit
+        scene.set_stiffness(network=k)  # z = 1.7, between sqrt(2) and 2: stable only with some damping
+        z = scene.z()
+        scene.world.damping = 0.0
+        assert np.sqrt(2) < z < 2 and not scene.stable() and "UNSTABLE" in "".join(scene.hud())
+        scene.world.damping = 1.0
+        assert scene.stable()
+        scene.world.integrator = "verlet"  # Verlet and Forest-Ruth keep their limits
+        assert scene.stability_limit() == tq.STABILITY_LIMIT["verlet"]
+    finally:
+        scene.close()
 
 
 # -- generators, renderers ----------------------------------------------------------------------------
