@@ -198,11 +198,11 @@ def run_case(case: Case, integrators, cfg, progress) -> list[dict]:
                 warnings.simplefilter("always")
                 e0 = world.energy()["total"]
                 diverged, cause = "", ""
-                done = 0
+                before = world.ticks
                 try:
-                    for done in range(1, ticks + 1):
-                        world.tick(case.dt)
+                    done = world.run(ticks, case.dt)
                 except tq.SimulationDiverged as err:
+                    done = err.tick - before  # the tick after which the check found it
                     diverged = str(done)
                     cause = getattr(err, "reason", "non_finite")
                 x, v = world.positions(), world.velocities()
@@ -237,12 +237,15 @@ LONG_Z = (0.01, 0.1, 0.5, 1.0)
 
 
 def long_run_study(integrators, ticks: int, max_seconds: float, progress,
-                   samples: int = 50) -> tuple[list[dict], list[dict]]:
+                   samples: int = 60) -> tuple[list[dict], list[dict]]:
     """Energy drift of each integrator over ``ticks`` ticks of TICK on oscillators at ``LONG_Z``,
-    cut short after ``max_seconds`` (at a sample point; the rows give the ticks actually run).
+    advanced by one ``world.run`` per sample (one kernel launch each for the explicit integrators;
+    implicit Euler launches once per tick), cut short after ``max_seconds`` (at a sample point; the
+    rows give the ticks actually run).
 
     Returns (summary rows ``integrator, z, ticks, drift, max_deviation, theory_drift, seconds``,
-    series rows ``integrator, z, tick, deviation`` sampled ``samples`` times). theory_drift is the
+    series rows ``integrator, z, tick, deviation`` at about ``samples`` tick counts spaced evenly in
+    log(tick), so a log-log plot shows every decade). theory_drift is the
     growth of the energy norm squared, amplification(z)^(2 ticks) - 1.
     """
     z = np.array(LONG_Z)
@@ -251,24 +254,24 @@ def long_run_study(integrators, ticks: int, max_seconds: float, progress,
     x0 = np.tile([1.0, 0.0], (count, 1))
     e0 = 0.5 * w * w  # unit mass, |x0| = 1, v0 = 0
     summary, series = [], []
-    every = max(1, ticks // samples)
+    marks = np.unique(np.round(np.geomspace(1, ticks, samples)).astype(np.int64))
     world, ids = oscillator_bank(w, x0=(1.0, 0.0), check_every=0)
     with world:
         for name in integrators:
             world.integrator = name
             world.respawn(ids, x0)
-            world.tick(TICK)  # compile, then start again
+            world.run(1, TICK)  # compile, then start again
             world.respawn(ids, x0)
             deviation_max = np.zeros(count)  # inf once the energy has overflowed
             start = time.perf_counter()
             done = 0
             with np.errstate(all="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                while done < ticks and time.perf_counter() - start < max_seconds:
-                    chunk = min(every, ticks - done)
-                    for _ in range(chunk):
-                        world.tick(TICK)
-                    done += chunk
+                for mark in marks:
+                    if time.perf_counter() - start >= max_seconds:
+                        break
+                    world.run(int(mark) - done, TICK)
+                    done = int(mark)
                     x, v = world.positions(), world.velocities()
                     energy = 0.5 * np.sum(v * v, axis=1) + 0.5 * w * w * np.sum(x * x, axis=1)
                     deviation = energy / e0 - 1

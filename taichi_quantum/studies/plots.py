@@ -18,33 +18,98 @@ def _style(names):
 
 
 def work_precision(rows: list[dict], problem: str, title: str, orders: dict, path: Path) -> None:
-    """Error against run time (left) and against dt (right), a line per integrator; f32 dashed."""
+    """Error against wall time, one panel per ensemble size, then error against force evaluations
+    (per particle, small size); a line per integrator, f32 dashed. ``orders``: {(size, integrator):
+    fitted order}, shown in the legends."""
     mine = [r for r in rows if r["problem"] == problem and math.isfinite(r["error"]) and r["error"] > 0]
     names = list(dict.fromkeys(r["integrator"] for r in mine))
+    sizes = list(dict.fromkeys(r["size"] for r in mine))
     style = _style(names)
-    fig, (ax_t, ax_h) = plt.subplots(1, 2, figsize=(12, 4.8))
+    fig, axes = plt.subplots(1, len(sizes) + 1, figsize=(5.2 * (len(sizes) + 1), 4.8), squeeze=False)
+    axes = axes[0]
+    for ax, size in zip(axes, sizes):
+        count = next(r["particles"] for r in mine if r["size"] == size)
+        for name in names:
+            color, marker = style[name]
+            for precision, line in (("f64", "-"), ("f32", "--")):
+                pts = sorted((r["seconds"], r["error"]) for r in mine if r["integrator"] == name
+                             and r["size"] == size and r["precision"] == precision)
+                if not pts:
+                    continue
+                order = orders.get((size, name))
+                label = f"{name} ({precision})" if precision == "f32" else (
+                    f"{name} (order {order:.2f})" if order is not None and math.isfinite(order) else name)
+                ax.loglog(*zip(*pts), line, color=color, marker=marker, ms=4, label=label)
+        ax.set_xlabel("wall time of one run() (s, median)")
+        ax.set_title(f"{size}: {count:,} particles", fontsize=10)
+        ax.legend(fontsize=6.5, loc="lower left")
+    ax_f = axes[-1]
+    first = sizes[0]
     for name in names:
         color, marker = style[name]
         for precision, line in (("f64", "-"), ("f32", "--")):
-            pts = sorted((r["dt"], r["seconds"], r["error"]) for r in mine
-                         if r["integrator"] == name and r["precision"] == precision)
-            if not pts:
-                continue
-            dt, sec, err = zip(*pts)
-            order = orders.get(name)
-            label = f"{name} ({precision})" if precision == "f32" else (
-                f"{name} (order {order:.2f})" if order is not None and math.isfinite(order) else name)
-            ax_t.loglog(sec, err, line, color=color, marker=marker, ms=4, label=label)
-            ax_h.loglog(dt, err, line, color=color, marker=marker, ms=4, label=label)
-    ax_t.set_xlabel("wall time of the run (s, median)")
-    ax_h.set_xlabel("tick dt (s)")
-    for ax in (ax_t, ax_h):
+            pts = sorted((r["force_evals"], r["error"]) for r in mine if r["integrator"] == name
+                         and r["size"] == first and r["precision"] == precision)
+            if pts:
+                ax_f.loglog(*zip(*pts), line, color=color, marker=marker, ms=4,
+                            label=name if precision == "f64" else None)
+    ax_f.set_xlabel("force evaluations per particle over the run")
+    ax_f.set_title(f"cost in force evaluations ({first} size)", fontsize=10)
+    ax_f.legend(fontsize=6.5, loc="lower left")
+    for ax in axes:
         ax.set_ylabel("max position error at end time (m)")
         ax.grid(True, which="both", alpha=0.3)
-    ax_h.legend(fontsize=7, loc="lower right")
     fig.suptitle(f"Work-precision: {title}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def stability_regions(regions: dict, zeta: float, damped: dict, path: Path) -> None:
+    """Left: |R(w)| <= 1 (filled, outlined by |R| = 1) for each integrator with a scalar stability
+    function, the imaginary axis (the undamped oscillator, w = i z) and the damped oscillator's
+    lambda h ({z: (two complex points)}); right: |lambda|(z) on the oscillator for the partitioned
+    schemes (no scalar R)."""
+    names = list(regions["modulus"]) + list(regions["curves"])
+    style = _style(names)
+    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(12.5, 6.4), gridspec_kw={"width_ratios": [1.15, 1]})
+    re, im = regions["re"], regions["im"]
+    for name, modulus in regions["modulus"].items():
+        color = style[name][0]
+        ax_r.contourf(re, im, modulus, levels=[0.0, 1.0], colors=[color], alpha=0.12)
+        ax_r.contour(re, im, modulus, levels=[1.0], colors=[color], linewidths=1.6)
+        ax_r.plot([], [], color=color, lw=1.6, label=f"{name}: |R| = 1")
+    ax_r.axvline(0.0, color="k", lw=1.0)
+    ax_r.axhline(0.0, color="k", lw=0.4)
+    ax_r.plot([], [], color="k", lw=1.0, label="imaginary axis: undamped oscillator, w = +-i z")
+    for i, (z, points) in enumerate(damped.items()):
+        ax_r.plot(points.real, points.imag, "kx", ms=7, mew=1.5,
+                  label=f"damped oscillator (zeta = {zeta:g}), z = w h in {', '.join(f'{v:g}' for v in damped)}"
+                  if i == 0 else None)
+        ax_r.annotate(f"{z:g}", (points[0].real, points[0].imag), textcoords="offset points", xytext=(4, 4),
+                      fontsize=7)
+    ax_r.set_xlim(re[0], re[-1])
+    ax_r.set_ylim(im[0], im[-1])
+    ax_r.set_aspect("equal")
+    ax_r.set_xlabel("Re(lambda h)")
+    ax_r.set_ylabel("Im(lambda h)")
+    ax_r.set_title("Stability regions |R(lambda h)| <= 1 (shaded)", fontsize=10)
+    ax_r.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2)
+    ax_r.text(1.0, 1.15, "implicit_euler: stable\noutside its circle", fontsize=6.5, ha="center")
+    z = regions["z"]
+    dashes = ["-", "--", ":", "-."]
+    for i, (name, curve) in enumerate(regions["curves"].items()):
+        ax_c.semilogy(z, curve, dashes[i % len(dashes)], color=style[name][0], lw=1.8, label=name)
+    ax_c.axhline(1.0, color="k", lw=0.6)
+    ax_c.set_ylim(0.9, 20)
+    ax_c.set_xlabel("z = w h")
+    ax_c.set_ylabel("|lambda|, spectral radius of one tick")
+    ax_c.set_title("Partitioned symplectic schemes on the oscillator: |lambda|(z)\n"
+                   "(semi_implicit_euler, verlet and leapfrog coincide)", fontsize=10)
+    ax_c.grid(True, which="both", alpha=0.3)
+    ax_c.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
@@ -63,7 +128,7 @@ def amplification(rows: list[dict], path: Path) -> None:
     ax.set_ylabel("per-step amplification |lambda|")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    ax.set_title("Amplification on the oscillator (markers: measured, lines: THEORY.md)")
+    ax.set_title("Amplification on the oscillator (markers: measured, lines: amplification(z))")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -1,5 +1,5 @@
 """Work-precision problems: each builds a world holding an ensemble of initial conditions and knows
-the positions at its end time, exactly (THEORY.md) or from the NumPy float64 reference.
+the positions at its end time, exactly (docs/theory.md, Force laws) or from the NumPy float64 reference.
 
 * ``oscillator``: particles on fixed zero-rest-length springs, ``x(t) = x0 cos wt + v0/w sin wt``.
 * ``drag``: linear drag with gravity, ``v = v_inf + (v0 - v_inf) exp(-k1 t/m)`` and its integral.
@@ -39,6 +39,7 @@ class Problem:
     build: object  # callable(World) -> None: adds the problem's particles and generators
     exact: object = None  # callable() -> positions at end_time, for exact problems
     gravity: bool = False
+    velocity_dependent: bool = False  # a generator reads the velocity (drag)
     check: dict = field(default_factory=dict)  # the reference's self-convergence figures
 
     @property
@@ -111,7 +112,7 @@ def drag(count: int, rng: np.random.Generator) -> Problem:
         return x0 + v_inf * end + (v0 - v_inf) * tau * (1.0 - np.exp(-end / tau))
 
     return Problem("drag", "linear drag with gravity (exact)", end, "exact", x0, v0, build, exact,
-                   gravity=True)
+                   gravity=True, velocity_dependent=True)
 
 
 def orbit(count: int, rng: np.random.Generator) -> Problem:
@@ -175,10 +176,19 @@ def cluster(count: int, rng: np.random.Generator) -> Problem:
                    x0, v0, build)
 
 
+EXACT = {"oscillator": oscillator, "drag": drag, "orbit": orbit}
+
+
+def exact_problems(particles: int, names=tuple(EXACT), seed: int = 2025) -> list[Problem]:
+    """The exact problems ``names`` with ``particles`` each (the large ensembles; their own seed)."""
+    rng = np.random.default_rng(seed)
+    return [EXACT[name](particles, rng) for name in names]
+
+
 def all_problems(particles: int, network_side: int, cluster_size: int, seed: int = 2024) -> list[Problem]:
     """The exact problems, then the reference ones (skipped when their size is 0)."""
     rng = np.random.default_rng(seed)
-    problems = [oscillator(particles, rng), drag(particles, rng), orbit(particles, rng)]
+    problems = [make(particles, rng) for make in EXACT.values()]
     if network_side:
         problems.append(network(network_side, rng))
     if cluster_size:

@@ -1,5 +1,7 @@
-"""Linear stability: the measured per-step amplification factor on the oscillator against THEORY.md,
-and the largest stable stiffness of a spring network against the bound from its highest frequency.
+"""Linear stability: the measured per-step amplification factor on the oscillator against each
+integrator's own ``amplification(z)`` (docs/theory.md, Linear stability), the largest stable
+stiffness of a spring network against the bound from its highest frequency, and the stability
+regions drawn from each integrator's ``stability_function``.
 """
 from __future__ import annotations
 
@@ -57,8 +59,7 @@ def amplification_study(integrators, cfg, progress) -> list[dict]:
             log_scale = np.zeros(count)  # log of the factors divided out so far
             active = np.ones(count, dtype=bool)
             for chunk in range(cfg.stability_ticks // every):
-                for _ in range(every):
-                    world.tick(STEP)
+                world.run(every, STEP)
                 log_a = _log_amplitude(world, w)
                 good = active & np.isfinite(log_a) & (np.abs(log_a) <= LOG_LIMIT)
                 steps_kept[good] = (chunk + 1) * every
@@ -131,8 +132,7 @@ def stiffness_study(integrators, cfg, progress, side: int = 5, seed: int = 7) ->
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # the implicit solver's convergence warnings (counted)
                 for _ in range(max(1, ticks // 20)):
-                    for _ in range(20):
-                        world.tick(TICK)
+                    world.run(20, TICK)
                     e = world.energy()["total"]
                     if not (math.isfinite(e) and e <= ENERGY_GROWTH * e0):
                         return False
@@ -173,3 +173,46 @@ def stiffness_study(integrators, cfg, progress, side: int = 5, seed: int = 7) ->
     network = {"side": side, "springs": len(pairs), "fixed": int(np.sum(~np.isfinite(masses))),
                "w_per_sqrt_k": w_per_sqrt_k, "tick": TICK, "ticks": cfg.stiff_ticks}
     return rows, network
+
+
+def stability_regions(extent: float = 3.5, points: int = 401) -> dict:
+    """|R(w)| on a grid of the complex plane w = lambda h for every integrator in the registry with a
+    scalar stability function (``has_stability_function()``), evaluated by the class's own
+    ``stability_function``; and |lambda|(z), z in [0, extent], from ``amplification`` for the others
+    (the partitioned schemes, whose oscillator tick is a 2x2 matrix, not a scalar factor).
+
+    Returns ``{"re", "im"`` (1-D grids), ``"modulus": {name: 2-D |R|}``, ``"z"``,
+    ``"curves": {name: |lambda|(z)}}``, in ``tq.INTEGRATORS`` order."""
+    re = np.linspace(-extent, 2.5, points)
+    im = np.linspace(-extent, extent, points)
+    w = re[None, :] + 1j * im[:, None]
+    z = np.linspace(0.0, extent, 351)
+    modulus, curves = {}, {}
+    for name in tq.INTEGRATORS:
+        cls = REGISTRY[name]
+        if cls.has_stability_function():
+            modulus[name] = _modulus(cls.stability_function, w)
+        else:
+            curves[name] = np.array([cls.amplification(float(v)) for v in z])
+    return {"re": re, "im": im, "modulus": modulus, "z": z, "curves": curves}
+
+
+def _modulus(function, w: np.ndarray) -> np.ndarray:
+    """|function(w)| on a complex grid: called on the whole array (NumPy complex: a pole gives inf,
+    not ZeroDivisionError), element by element where the function takes scalars only."""
+    with np.errstate(all="ignore"):
+        try:
+            values = np.asarray(function(w), dtype=complex)
+            if values.shape == w.shape:
+                return np.abs(values)
+        except (TypeError, ValueError):
+            pass
+        return np.abs(np.array([function(np.complex128(v)) for v in w.ravel()], dtype=complex)).reshape(w.shape)
+
+
+def damped_eigenvalues(zeta: float, z_values) -> np.ndarray:
+    """lambda h = z (-zeta +- i sqrt(1 - zeta^2)) of a damped oscillator x'' + 2 zeta w x' + w^2 x = 0
+    at z = w h (complex, both signs, in the order of ``z_values``)."""
+    z = np.asarray(z_values, dtype=float)
+    root = z * (-zeta + 1j * math.sqrt(1 - zeta * zeta))
+    return np.concatenate([root, root.conj()])
