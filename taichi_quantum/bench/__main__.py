@@ -30,7 +30,7 @@ from pathlib import Path
 import taichi_quantum as tq
 from taichi_quantum.cli import OneLineParser, check_output_file, positive_int
 
-from .doc import markdown, targets, targets_markdown, write_doc
+from .doc import FOUNTAIN_BYTES, markdown, targets, targets_markdown, write_doc
 from .harness import BENCH_INTEGRATORS, Result, Timer, add_run_flags, bench_triad, load_average
 from .workloads import PAIR_WORKLOADS, bench_overhead, bench_pair, bench_small, kernel_profile
 
@@ -114,6 +114,10 @@ def main(argv=None) -> int:
 
     if "triad" in args.workloads:
         emit([bench_triad(timer, args.triad)])
+        if "fountain" in args.workloads:  # the same bytes as one fountain tick (16 B per triad element)
+            sized = bench_triad(timer, FOUNTAIN_BYTES * args.fountain // 16)
+            sized.extra.update(kind="fountain-sized", note="as many bytes moved as one fountain tick")
+            emit([sized])
     for name, work in PAIR_WORKLOADS.items():
         if name in args.workloads:  # the all-pairs charges take fewer repeats
             timers = (Timer(max(3, args.repeats // 2)), Timer(3)) if work.pairs else (timer, np_timer)

@@ -102,10 +102,16 @@ def peer_targets(results) -> list:
     rows = []
     triad = find(results, "triad", "triad")
     fe = find(results, "fountain", integrator="semi_implicit_euler")
+    sized = find(results, "triad", "triad", kind="fountain-sized")
     if fe and triad:
         bound = FOUNTAIN_BYTES / triad.extra["gbs_moved"]
-        rows.append(("fountain, semi-implicit Euler (issue 13): <= 1.5x the bandwidth bound",
-                     f"{fe.value:.2f} / {bound:.2f} ns = {fe.value / bound:.2f}x", fe.value / bound <= 1.5))
+        text = f"{fe.value:.2f} / {bound:.2f} ns = {fe.value / bound:.2f}x"
+        if sized:
+            small = FOUNTAIN_BYTES / sized.extra["gbs_moved"]
+            text += (f" (against the fountain-sized triad, {sized.extra['gbs_moved']:.2f} GB/s moved: bound "
+                     f"{small:.2f} ns, {fe.value / small:.2f}x)")
+        rows.append(("fountain, semi-implicit Euler (issue 13): <= 1.5x the bandwidth bound", text,
+                     fe.value / bound <= 1.5))
     for work, integrator, name, need in (("fountain", "semi_implicit_euler", "fountain, semi-implicit Euler", 1.2),
                                          ("fountain", "rk4", "fountain, RK4", 1.2),
                                          ("springs", "semi_implicit_euler", "springs, semi-implicit Euler", 1.2),
