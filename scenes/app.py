@@ -24,7 +24,7 @@ import taichi_quantum as tq
 from taichi_quantum.builders import TICK
 
 from .input import InputState, ScriptedInput
-from .render import COLOUR_KIND, HUD_PANEL, Painter, View
+from .render import COLOUR_KIND, Painter, View
 
 _STARTED = time.perf_counter()  # start-to-first-frame is measured from the import of the scenes' app
 
@@ -129,6 +129,11 @@ class Scene:
     def draw(self, renderer) -> None:
         raise NotImplementedError
 
+    def resize(self, size) -> None:
+        """The window was resized: the view keeps its centre and height and widens or narrows with
+        the window, so circles stay round."""
+        self.view = View(self.view_center, self.view_height, size)
+
     def time_scale(self) -> float:
         """Simulated seconds per clock second the scene asks for (1: real time; the springs slow an
         unstable integrator down so its growth can be watched)."""
@@ -147,8 +152,8 @@ class Scene:
         """One line for stderr off screen (the same figures as the alert)."""
         return f"simulation diverged at tick {tick} (t = {time_s:.6g} s): {what}"
 
-    def hud(self) -> list:
-        """Scene-specific HUD lines."""
+    def hud(self, compact: bool = False) -> list:
+        """Scene-specific HUD lines; compact: leave out what the widgets show (GGUI window)."""
         return []
 
     def widgets(self, ui) -> None:
@@ -182,6 +187,9 @@ class App:
         self.energy = None
         self.frame = 0
         self.resets = 0  # r presses (and reset buttons) so far
+        self.notice: str | None = None  # a passing message on screen (compiling, screenshot saved)
+        self._notice_until = 0.0  # perf_counter time the notice goes (inf: until the next frame's work)
+        self._compiled = {scene.world.integrator}  # integrators this process has run (compiled)
         self.frame_dt = OFFSCREEN_FRAME_DT  # the clock time of the current frame (s)
         self.sim_dt = OFFSCREEN_FRAME_DT  # the simulated time the current frame advanced (s)
         self.sim_ratio = 1.0  # simulated seconds per real second over the last RATIO_WINDOW_S (HUD, stats)
@@ -232,21 +240,37 @@ class App:
             self.reset()
         self.scene.widgets(ui)
 
+    @property
+    def compact(self) -> bool:
+        """The HUD has widgets (a GGUI window): its text leaves out what they show."""
+        return not self.args.offscreen and self.renderer.name == "ggui"
+
     def hud_lines(self) -> list:
-        w = self.world
-        mode = f"delta {w.delta * 1e3:.3g} ms, interpolated (i)" if w.delta is not None else "all-frame mode (i)"
-        lines = [f"{self.scene.title}",
-                 f"{self.fps:5.1f} fps   {self.ticks} ticks/frame",
-                 self.time_line(),
-                 mode,
-                 f"{w.count:,} particles   {w.integrator}",
-                 f"gravity {'on' if w.gravity_enabled else 'off'} (g)"]
+        """The HUD text. Off screen (PNG frames) it gives the simulated time and the frame, not the
+        wall clock, and no key legend; in a GGUI window the widgets show the toggles."""
+        w, compact = self.world, self.compact
+        delta = f"delta {w.delta * 1e3:.3g} ms" if w.delta is not None else "all-frame mode"
+        lines = [] if compact else [self.scene.title]
+        if self.args.offscreen:
+            lines.append(f"t = {w.time:.3f} s   frame {self.frame}   {self.ticks} ticks/frame")
+        else:
+            lines.append(f"{self.fps:5.1f} fps   {self.ticks} ticks/frame")
+        if not self.args.offscreen or self.sim_ratio < SLOW_MOTION_BELOW:
+            lines.append(self.time_line())
+        lines += [f"{w.count:,} particles   {delta}", f"integrator {w.integrator}"]
+        if not compact:
+            lines.append(f"gravity {'on' if w.gravity_enabled else 'off'}, "
+                         f"{'interpolated' if w.delta is not None else 'no interpolation'}")
         if self.energy is not None:
             lines.append(f"energy {self.energy['total']:.5g} J (kinetic {self.energy['kinetic']:.4g})")
-        lines += self.scene.hud()
+        lines += self.scene.hud(compact)
         if self.paused:
             lines.append("PAUSED (space)")
         return lines
+
+    def say(self, message: str, seconds: float = 4.0) -> None:
+        """Show a notice (yellow, top right) for ``seconds`` (inf: until cleared)."""
+        self.notice, self._notice_until = message, time.perf_counter() + seconds
 
     def dropped_ticks(self) -> int:
         """Ticks the world's cap dropped so far (its ``dropped_time`` in ticks)."""
@@ -280,10 +304,8 @@ class App:
         return InputState(scripted.pointer, scripted.held | live.held, live.pressed + scripted.pressed)
 
     def over_hud(self, pointer) -> bool:
-        if self.args.offscreen or self.renderer.name != "ggui" or not self.show_hud:
-            return False
-        x, y, w, h = HUD_PANEL  # from the top-left; the pointer is from the bottom-left
-        return x <= pointer[0] <= x + w and 1 - y - h <= pointer[1] <= 1 - y
+        """The pointer is on a panel drawn last frame (its clicks belong to the widgets)."""
+        return not self.args.offscreen and self.renderer.over_panel(pointer)
 
     def simulate(self, frame_dt: float) -> float:
         start = time.perf_counter()
@@ -319,6 +341,7 @@ class App:
         if "p" in inp.pressed:
             path = os.path.join(a.out, f"{self.scene.name}_screenshot_{self.frame:05d}.png")
             print(f"screenshot: {path}")
+            self.say(f"screenshot saved: {os.path.abspath(path)}")
             return path
         if a.offscreen and self.frame % a.every == 0:
             return os.path.join(a.out, f"{self.scene.name}_{self.frame:05d}.png")
@@ -335,6 +358,10 @@ class App:
             inp = self.read_input()
             if not self.common_keys(inp):
                 break
+            if not a.offscreen and tuple(self.renderer.size) != tuple(self.args.size):
+                self.args.size = tuple(self.renderer.size)  # the window was resized
+                self.scene.resize(self.args.size)
+                self.repaint = True
             pointer = self.scene.view.to_world(inp.pointer)
             self.scene.handle(inp, pointer, self.over_hud(inp.pointer))
             if self.scene.reset_requested:
@@ -351,7 +378,16 @@ class App:
             sim_ms = 0.0
             path = self.frame_path(inp)
             self._clock += OFFSCREEN_FRAME_DT
-            if not self.paused and self.alert is None:
+            if self.notice is not None and time.perf_counter() > self._notice_until:
+                self.notice = None
+            fresh = self.world.integrator not in self._compiled and not a.offscreen
+            if fresh and self._notice_until != math.inf and not self.paused and self.alert is None:
+                # the first tick of an integrator compiles its kernels (seconds): say so first
+                self.say(f"compiling {self.world.integrator} (first use, a few seconds) ...", math.inf)
+            elif not self.paused and self.alert is None:
+                self._compiled.add(self.world.integrator)
+                if self._notice_until == math.inf:
+                    self._notice_until = 0.0  # the compile notice goes after this frame's work
                 before = self.world.time
                 sim_ms = self.simulate(frame_dt)
                 self.sim_dt = self.world.time - before if self.world.time > before else frame_dt
@@ -393,9 +429,9 @@ class App:
         r = self.renderer
         r.begin(self.scene.background)
         self.scene.draw(r)  # after a divergence: the last frame the painter kept
-        if self.show_hud or self.alert:
+        if self.show_hud or self.alert or self.notice:
             r.hud(self.hud_lines() if self.show_hud else [], self.alert,
-                  self.common_widgets if self.show_hud else None)
+                  self.common_widgets if self.show_hud else None, notice=self.notice, title=self.scene.title)
         r.end(path)
 
     def record(self, path, sim_ms, draw_ms, wall_dt) -> None:
@@ -408,7 +444,7 @@ class App:
                "sim_ms": round(sim_ms, 3), "draw_ms": round(draw_ms, 3), "wall_ms": round(wall_dt * 1e3, 3),
                "gravity": int(w.gravity_enabled), "interpolated": int(w.delta is not None),
                "paused": int(self.paused), "diverged": int(self.alert is not None),
-               "hud": int(self.show_hud), "resets": self.resets,
+               "hud": int(self.show_hud), "resets": self.resets, "notice": self.notice or "",
                "image": os.path.basename(path) if path else ""}
         row.update(self.scene.stats())
         if self.args.offscreen:  # a window may run for hours: its rows go only to --log

@@ -28,7 +28,7 @@ class Charges(Scene):
     default_integrator = "semi_implicit_euler"
     default_particles = 2000
     particles_help = "number of charged particles, half of each sign"
-    default_size = (800, 800)
+    default_size = (700, 700)  # fits a 768-px laptop screen with its title bar
     default_delta = 1 / 60
     view_center = (0.0, 0.0)
     view_height = 2.0
@@ -116,17 +116,19 @@ class Charges(Scene):
         q = self.pointer.charge
         return "uncharged" if q == 0 else f"{'+' if q > 0 else '-'}{abs(q):g} C"
 
-    def hud(self) -> list:
-        return [f"pointer charge {self.pointer_label()}", "LMB/z +   RMB/x -   MMB/c off",
-                f"damping {self.world.damping:.2f} (left/right)", f"walls {'on' if self.walls else 'off'} (w)",
-                "orange +1 C, blue -1 C"]
+    def hud(self, compact: bool = False) -> list:
+        lines = [f"pointer charge {self.pointer_label()}", "orange +1 C, blue -1 C"]
+        if compact:
+            return lines
+        return lines + [f"damping {self.world.damping:.2f}: velocity kept per second",
+                        f"walls {'on' if self.walls else 'off'}"]
 
     def widgets(self, ui) -> None:
-        strength = ui.slider_float("pointer |charge|", self.strength, 0.0, 100.0)
+        strength = ui.slider_float("pointer |q|", self.strength, 0.0, 100.0)
         if strength != self.strength:
             self.strength = strength
             self.set_sign(self.sign)
-        damping = round(ui.slider_float("damping (velocity kept /s)", self.world.damping, 0.0, 1.0), 3)
+        damping = round(ui.slider_float("damping kept/s", self.world.damping, 0.0, 1.0), 3)
         if damping != round(self.world.damping, 3):  # the slider's ends are exactly 0 and 1
             self.world.damping = damping
         self.walls = ui.checkbox("walls (w)", self.walls)

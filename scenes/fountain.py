@@ -136,10 +136,10 @@ class Fountain(Scene):
     def alive(self) -> int:
         return int(np.count_nonzero(self.born > -np.inf))
 
-    def hud(self) -> list:
+    def hud(self, compact: bool = False) -> list:
         colour = "age" if self.colour_mode == COLOUR_AGE else "speed"
-        return [f"emission {self.rate:,.0f} /s (up/down)", f"in flight {self.alive:,}", f"colour by {colour} (c)",
-                "space pause  r reset  p shot  h HUD  esc quit"]
+        lines = [f"in flight {self.alive:,}"]
+        return lines if compact else [f"emission {self.rate:,.0f} /s", *lines, f"colour by {colour}"]
 
     def widgets(self, ui) -> None:
         self.rate = ui.slider_float("emission /s", self.rate, 0.0, 200_000.0)

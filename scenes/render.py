@@ -21,7 +21,12 @@ from .input import BUTTONS, InputState, key_name
 #: Environment variable that picks the renderer like ``--renderer`` (the flag wins).
 RENDERER_ENV = "TQ_RENDERER"
 RENDERERS = ("auto", "ggui", "fallback")
-HUD_PANEL = (0.01, 0.01, 0.46, 0.56)  # GGUI window HUD panel: x, y from the top-left, width, height
+# The GGUI window's panels, in pixels: sized from their content each frame, so every control shows
+# without scrolling while the panel covers as little of the scene as it can.
+PANEL_MARGIN_PX = 6
+PANEL_WIDTH_PX = 350  # the HUD panel: lines of about 46 characters of ImGui's default font
+ALERT_WIDTH_PX = 420  # the alert / notice panel, top right, outside the HUD's scrolling part
+TEXT_ROW_PX, WIDGET_ROW_PX, PANEL_CHROME_PX = 17, 23, 34  # ImGui's default font and frame padding
 #: GGUI draws this many circles or more by splatting them into an image (:func:`splat`): software
 #: Vulkan (lavapipe) took 215 ms for 100,000 circles at 800x600, the splat and the image 10-25 ms.
 SPLAT_FROM = 5000
@@ -409,6 +414,21 @@ def _hud_text(gui, lines, alert: str | None) -> None:
             y -= step
 
 
+class _CountingGui:
+    """A GGUI sub-window that counts the widget rows drawn into it (for the panel's height)."""
+
+    def __init__(self, gui):
+        self._gui, self.rows = gui, 0
+
+    def __getattr__(self, name):
+        method = getattr(self._gui, name)
+
+        def counted(*args, **kwargs):
+            self.rows += 1
+            return method(*args, **kwargs)
+        return counted
+
+
 class GGUIRenderer:
     """Taichi GGUI (Vulkan): a window, or off screen (``show_window=False``) with the HUD printed on
     the saved frames by a ti.GUI compositor (GGUI's own widgets are not drawn off screen)."""
@@ -426,6 +446,8 @@ class GGUIRenderer:
         self._image_info = get_field_info(self._image)
         self._background = pack_rgba((0, 0, 0))
         self._queue = []
+        self._panels, self._shown, self._widget_rows, self._seat = [], [], 0, 0
+        self._pressed_on_panel, self._reseat_in = False, 0
         self._compositor = None
         self._hud = ([], None)
 
@@ -434,15 +456,33 @@ class GGUIRenderer:
         return self.window.running
 
     def poll(self) -> InputState:
+        """This frame's input. Also keeps the panels in place: ImGui lets a panel be dragged or
+        resized with the left button, and GGUI cannot say where it went, so after a press on a panel
+        is released the panels are made anew (a new ImGui id) where the scene puts them."""
         pressed = tuple(key_name(e.key) for e in self.window.get_events(ti.ui.PRESS))
         pressed += self._keys.poll()  # digits and punctuation: GGUI does not report them
         held = frozenset(b for b in BUTTONS if self.window.is_pressed(b))
-        return InputState(tuple(self.window.get_cursor_pos()), held, pressed)
+        pointer = tuple(self.window.get_cursor_pos())
+        if "LMB" in pressed and self.over_panel(pointer):
+            self._pressed_on_panel = True
+        elif self._pressed_on_panel and "LMB" not in held:
+            self._pressed_on_panel = False
+            self._reseat_in = 3  # a few frames later: ImGui still reports the click to the old panel
+        if self._reseat_in:
+            self._reseat_in -= 1
+            self._seat += self._reseat_in == 0
+        shape = tuple(self.window.get_window_shape())
+        if shape != self.size and min(shape) > 0:  # resized: the view follows (see App), and the image
+            self.size = shape
+            self._image = np.zeros(self.size, np.uint32)
+            self._image_info = get_field_info(self._image)
+        return InputState(pointer, held, pressed)
 
     def begin(self, background) -> None:
         self.canvas.set_background_color(tuple(background))
         self._background = pack_rgba(background)
         self._queue = []  # canvas calls, made in end(): a splatted image must come first (GGUI draws in order)
+        self._panels = []  # the panels drawn this frame
 
     def circles(self, painter: Painter, n: int, radius_px: float) -> None:
         """GGUI's circles, or from :data:`SPLAT_FROM` particles on, the particles splatted into an
@@ -463,23 +503,47 @@ class GGUIRenderer:
             self._queue.append(lambda: self.canvas.lines(painter.pos, width=width_px / self.size[1],
                                                          indices=painter.lines, color=tuple(colour)))
 
-    def hud(self, lines, alert, widgets=None, panel=None) -> None:
-        panel = panel or HUD_PANEL
+    def panel_rect(self, rows_text: int, rows_widgets: int, width_px: float, right: bool = False) -> tuple:
+        """A panel's (x, y, width, height) as fractions of the window, from the top-left."""
+        w, h = self.size
+        width = min(width_px, w - 2 * PANEL_MARGIN_PX)
+        height = min(rows_text * TEXT_ROW_PX + rows_widgets * WIDGET_ROW_PX + PANEL_CHROME_PX, h - 2 * PANEL_MARGIN_PX)
+        x = w - PANEL_MARGIN_PX - width if right else PANEL_MARGIN_PX
+        return x / w, PANEL_MARGIN_PX / h, width / w, height / h
+
+    def over_panel(self, pointer) -> bool:
+        """Whether the pointer (window coordinates from the bottom-left) is on a panel drawn last frame
+        (the panels cannot move: see :meth:`poll`, so these rectangles are where they are)."""
+        return any(x <= pointer[0] <= x + w and 1 - y - h <= pointer[1] <= 1 - y for x, y, w, h in self._shown)
+
+    def hud(self, lines, alert, widgets=None, notice=None, title="taichi_quantum") -> None:
+        """The HUD panel (text lines, then the widgets) at the top left, and the alert (red) or a
+        notice (yellow) in a panel of its own at the top right, never scrolled out of view."""
         if self.gui is None:
-            self._hud = (lines, alert)
+            self._hud = (lines, alert or notice)
             return
-        with self.gui.sub_window("taichi_quantum", *panel) as w:
-            for line in lines:
-                w.text(line)
-            if alert:
-                w.text(alert, color=(1.0, 0.35, 0.35))
-            if widgets is not None:
-                widgets(w)
+        if lines or widgets is not None:
+            rect = self.panel_rect(len(lines), self._widget_rows, PANEL_WIDTH_PX)
+            with self.gui.sub_window(f"{title}##hud{self._seat}", *rect) as w:
+                for line in lines:
+                    w.text(line)
+                if widgets is not None:
+                    counted = _CountingGui(w)
+                    widgets(counted)
+                    self._widget_rows = counted.rows
+            self._panels.append(rect)
+        message, colour = (alert, (1.0, 0.35, 0.35)) if alert else (notice, (1.0, 0.85, 0.3))
+        if message:
+            rect = self.panel_rect(message.count("\n") + 1, 0, ALERT_WIDTH_PX, right=True)
+            with self.gui.sub_window(f"{'alert' if alert else 'notice'}##{self._seat}", *rect) as w:
+                w.text(message, color=colour)
+            self._panels.append(rect)
 
     def end(self, path: str | None = None) -> None:
         for draw in self._queue:
             draw()
         self._queue = []
+        self._shown = self._panels
         if not self.offscreen:
             if path:
                 self.window.save_image(path)
@@ -556,8 +620,11 @@ class FallbackRenderer:
         colour = hex_colours(painter.marker_colour.to_numpy())[0]
         self.gui.circle(pos, radius=radius_px, color=int(colour))
 
-    def hud(self, lines, alert, widgets=None, panel=None) -> None:
-        _hud_text(self.gui, lines, alert)
+    def over_panel(self, pointer) -> bool:
+        return False  # ti.GUI has no widgets: every click is the scene's
+
+    def hud(self, lines, alert, widgets=None, notice=None, title="") -> None:
+        _hud_text(self.gui, lines, alert or notice)
 
     def end(self, path: str | None = None) -> None:
         if self.offscreen and path is None:

@@ -56,7 +56,7 @@ class Springs(Scene):
     def help_controls(cls) -> tuple:
         names = ", ".join(f"{i + 1} {name}" for i, name in enumerate(cls.integrator_keys()))
         return (("LMB drag", "pull the nearest particle with a spring to the pointer"),
-                (f"1-{len(cls.integrator_keys())}", f"integrator: {names} (also buttons)"),
+                (f"1-{len(cls.integrator_keys())}", f"integrator: {names} (also a slider)"),
                 ("n / b", "next / previous integrator"),
                 ("u", "back to the last stable parameters (after a blow-up), particles reset"),
                 ("down / up or [ / ]", "spring stiffness / 1.25, x 1.25 (also sliders: network, pins, mouse)"),
@@ -237,31 +237,30 @@ class Springs(Scene):
         renderer.circles(self.painter, self.world.count, self.radius_px)
         renderer.marker(self.painter, 5.0)
 
-    def hud(self) -> list:
-        keys = self.integrator_keys()
-        limit = self.stability_limit()
-        z = self.z()
-        lines = [f"integrator: keys 1-{len(keys)}, n / b", f"springs {self.stiffness:.0f} N/m (up/down)",
-                 f"pins {self.pin_stiffness:.0f}, mouse {self.drag_stiffness:.0f} N/m"]
+    def hud(self, compact: bool = False) -> list:
+        limit, z = self.stability_limit(), self.z()
+        lines = [] if compact else [f"springs {self.stiffness:.0f} N/m, pins {self.pin_stiffness:.0f}, "
+                                    f"mouse {self.drag_stiffness:.0f}",
+                                    f"damping {self.world.damping:.2f}: velocity kept per second"]
         if z is not None:
-            lines.append(f"z = w_max dt = {z:.2f}: {'stable' if z <= limit else 'UNSTABLE'} "
-                         f"(limit {limit:.3g} at damping {self.world.damping:.2f})")
+            lines.append(f"z = w_max dt = {z:.2f}: {'stable' if z <= limit else 'UNSTABLE'} (limit {limit:.3g})")
             if z > limit:
                 lines.append(f"slowed down x{UNSTABLE_TIME_SCALE:g} to watch the growth")
-        lines += [f"damping {self.world.damping:.2f} (left/right)",
-                  f"dragging particle {self.dragged}" if self.dragged >= 0 else "LMB: drag a particle"]
+        lines.append(f"dragging particle {self.dragged}" if self.dragged >= 0 else "LMB: drag a particle")
         return lines
 
     def widgets(self, ui) -> None:
         self.set_stiffness(network=ui.slider_float("springs N/m", self.stiffness, 1.0, 3000.0),
                            pins=ui.slider_float("pins N/m", self.pin_stiffness, 1.0, 5000.0),
                            drag=ui.slider_float("mouse N/m", self.drag_stiffness, 1.0, 500.0))
-        damping = round(ui.slider_float("damping (velocity kept /s)", self.world.damping, 0.0, 1.0), 3)
+        damping = round(ui.slider_float("damping kept/s", self.world.damping, 0.0, 1.0), 3)
         if damping != round(self.world.damping, 3):  # the slider's ends are exactly 0 and 1
             self.world.damping = damping
-        for i, name in enumerate(self.integrator_keys()):
-            if ui.button(f"{i + 1} {name}{' *' if name == self.world.integrator else ''}"):
-                self.world.integrator = name
+        keys = self.integrator_keys()
+        current = keys.index(self.world.integrator) + 1 if self.world.integrator in keys else 1
+        chosen = ui.slider_int(f"integrator 1-{len(keys)}", current, 1, len(keys))
+        if chosen != current:
+            self.world.integrator = keys[chosen - 1]
 
     def stats(self) -> dict:
         held = self.dragged >= 0

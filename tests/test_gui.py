@@ -113,7 +113,7 @@ def world_xy(px: int, py: int, center, height) -> tuple:
 def test_charges_pointer_charge_flips_with_the_mouse(display, tmp_path, renderer):
     from scenes.charges import Charges
 
-    win = Window(display, tmp_path, "charges", "--particles", "100", "--renderer", renderer)
+    win = Window(display, tmp_path, "charges", "--particles", "100", "--renderer", renderer, "--no-hud")
     renderer_or_skip(win, renderer)
     try:
         win.move(300, 220)
@@ -140,7 +140,7 @@ def test_charges_pointer_charge_flips_with_the_mouse(display, tmp_path, renderer
 def test_fountain_emits_at_the_pointer(display, tmp_path):
     from scenes.fountain import Fountain
 
-    win = Window(display, tmp_path, "fountain", "--particles", "4000")
+    win = Window(display, tmp_path, "fountain", "--particles", "4000", "--no-hud")  # the panel covers 400x300
     renderer_or_skip(win, "ggui")
     try:
         for px, py in ((100, 200), (320, 150)):
@@ -268,7 +268,43 @@ def test_every_documented_key_works_in_the_ggui_window(display, tmp_path, name):
             after = win.settle(3)
             if key == "p":
                 assert any(f.name.startswith(f"{name}_screenshot_") for f in tmp_path.iterdir()), "p saved no PNG"
+                assert after["notice"].startswith("screenshot saved: ") and str(tmp_path) in after["notice"]
             else:
                 assert checks[key](before, after), f"key {key!r} had no effect: {before} -> {after}"
     finally:
         assert win.quit() == 0  # esc
+
+
+def test_the_panel_stays_put_and_takes_its_own_clicks(display, tmp_path):
+    """Springs at the default 800x600: a click on the panel is the widgets' (no particle grabbed),
+    a dragged panel comes back where it was (hit-testing stays right), the scene takes the rest."""
+    win = Window(display, tmp_path, "springs", "--size", "800x600")
+    renderer_or_skip(win, "ggui")
+    try:
+        win.move(200, 150)  # on the panel's text
+        win.xdotool("mousedown", "--window", win.id, "1")
+        assert win.settle(3)["dragged"] == "-1"
+        win.xdotool("mouseup", "--window", win.id, "1")
+        win.move(150, 14)  # the panel's title bar: drag it to the middle of the window
+        win.xdotool("mousedown", "--window", win.id, "1")
+        win.settle(2)
+        for x, y in ((250, 100), (400, 250), (500, 400)):
+            win.move(x, y)
+            win.settle(1)
+        win.xdotool("mouseup", "--window", win.id, "1")
+        win.settle(8)
+        win.move(560, 450)  # where the dragged panel was let go: the scene's again
+        win.xdotool("mousedown", "--window", win.id, "1")
+        assert win.settle(3)["dragged"] != "-1", "the panel did not come back (or hit-testing is off)"
+        win.xdotool("mouseup", "--window", win.id, "1")
+        assert win.settle(3)["dragged"] == "-1"
+        win.move(200, 150)  # and the panel is back at its place
+        win.xdotool("mousedown", "--window", win.id, "1")
+        assert win.settle(3)["dragged"] == "-1"
+        win.xdotool("mouseup", "--window", win.id, "1")
+        win.key("3")  # the first switch to midpoint compiles: the window says so first
+        win.settle(5)
+        notices = [row["notice"] for row in win.rows() if row["integrator"] == "midpoint"]
+        assert notices[0].startswith("compiling midpoint") and notices[-1] == ""
+    finally:
+        assert win.quit() == 0
