@@ -446,7 +446,7 @@ class GGUIRenderer:
         self._image_info = get_field_info(self._image)
         self._background = pack_rgba((0, 0, 0))
         self._queue = []
-        self._panels, self._shown, self._widget_rows, self._seat = [], [], 0, 0
+        self._panels, self._shown, self._widget_rows, self._seat, self._rows = [], [], 0, 0, (0, 0)
         self._pressed_on_panel, self._reseat_in = False, 0
         self._compositor = None
         self._hud = ([], None)
@@ -523,7 +523,12 @@ class GGUIRenderer:
             self._hud = (lines, alert or notice)
             return
         if lines or widgets is not None:
-            rect = self.panel_rect(len(lines), self._widget_rows, PANEL_WIDTH_PX)
+            # ImGui sizes a panel once, when it is made: a panel that needs more rows is made anew
+            rows = (max(len(lines), self._rows[0]), max(self._widget_rows, self._rows[1]))
+            if rows != self._rows:
+                self._seat += self._rows != (0, 0)
+                self._rows = rows
+            rect = self.panel_rect(*rows, PANEL_WIDTH_PX)
             with self.gui.sub_window(f"{title}##hud{self._seat}", *rect) as w:
                 for line in lines:
                     w.text(line)

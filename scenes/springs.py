@@ -45,7 +45,12 @@ class Springs(Scene):
     default_stiffness, default_pin_stiffness, default_drag_stiffness = 300.0, 1000.0, 100.0
     default_damping = 0.5
     radius_px = 2.2
-    exploded_views = 3.0  # a cloth this far out has blown up: the painter keeps the frame before
+
+    @property
+    def exploded_views(self) -> float:
+        """While unstable, a particle half a view beyond the border means the blow-up: the painter
+        keeps the frame before it (the cloth as it grew). Stable, a soft cloth may sag out of view."""
+        return 1.0 if not self.stable() else 50.0
 
     @classmethod
     def integrator_keys(cls) -> tuple:
@@ -186,11 +191,11 @@ class Springs(Scene):
         lines = [f"SIMULATION DIVERGED at t = {time_s:.3g} s (tick {tick})"]
         if z is not None:
             lines.append(f"z = w_max dt = {z:.2f}, {name}'s limit {limit:.3g}")
-        helps = ["lower the stiffness (down)", "a smaller --delta"]
+        helps = ["lower the stiffness (down, or the slider)", "a smaller --delta"]
         if name != "implicit_euler":
-            helps.append(f"implicit_euler (key {self.integrator_keys().index('implicit_euler') + 1})")
-        lines += ["would help: " + ", ".join(helps), "press r to reset the particles,",
-                  "u for the last stable parameters"]
+            helps.append(f"implicit_euler (key {self.integrator_keys().index('implicit_euler') + 1}), stable for every z")
+        lines += ["what would help:", *(f"  {h}" for h in helps), "press r to reset the particles,",
+                  "u to go back to the last stable parameters"]
         return "\n".join(lines)
 
     def divergence_message(self, what: str, tick: int, time_s: float) -> str:

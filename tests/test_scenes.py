@@ -249,7 +249,7 @@ def test_springs_divergence_is_a_lesson(offscreen, capsys):
     assert "DIVERGED" in r.app.alert and "press r" in r.app.alert and "implicit_euler" in r.app.alert
     # the painter kept the last frame within the springs' limit: finite, near the view
     pos = r.scene.painter.pos.to_numpy()[:r.scene.world.count]
-    assert np.all(np.isfinite(pos)) and np.abs(pos - 0.5).max() <= Springs.exploded_views
+    assert np.all(np.isfinite(pos)) and np.abs(pos - 0.5).max() <= r.scene.exploded_views == 1.0
     # u: the last stable parameters (the defaults here) and fresh particles
     r.scene.handle(InputState(pressed=("u",)), np.zeros(2), False)
     assert r.scene.reset_requested and r.scene.world.integrator == Springs.default_integrator
