@@ -309,6 +309,12 @@ def _fastest_section(res) -> list[str]:
                 text += f"; {f['runner_up']} {f['runner_up_seconds'] / f['seconds']:.2g}x"
             cells.append(text + ")")
         rows.append([problem, f"{counts[(problem, size)]:,}"] + cells)
+    costs = _costs(res)
+    fixed = float(np.nanmedian([costs[("small", n)][1] for n in res["integrators"]
+                                if not REGISTRY[n].implicit and ("small", n) in costs] or [math.nan]))
+    noise = (f" At the small size every run pays the fixed {_us(fixed)} us of one `run()` (see What a tick costs), "
+             "so where the runs are a few dozen ticks (the loose errors) winners within about 1.2x of each other are "
+             "a tie within the machine's noise." if math.isfinite(fixed) else "")
     evals_rows = []
     for problem, size in dict.fromkeys((f["problem"], f["size"]) for f in res["fastest"] if f["size"] == "small"):
         evals_rows.append([problem] + [f"{by[(problem, size, t)]['fewest_evals'] or 'none'}"
@@ -321,7 +327,7 @@ def _fastest_section(res) -> list[str]:
             f"{res['cfg'].large_max_run_seconds:g} s). Theory: with an error C h^p and a cost of (evaluations per "
             "tick) x T/h, reaching an error e costs about evaluations x T (C/e)^(1/p): the highest order wins "
             "as e shrinks, the constant C and the evaluations per tick decide at loose e "
-            f"({theory_link('convergence-order', 'Convergence order')}).", "",
+            f"({theory_link('convergence-order', 'Convergence order')}).{noise}", "",
             table(["problem", "particles"] + [f"error <= {t:g}" for t in targets], rows), "",
             "Counted in force evaluations per particle instead of seconds (small size; the count in brackets), "
             "the machine-independent form of the same question:", "",
