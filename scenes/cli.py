@@ -19,7 +19,8 @@ from taichi_quantum.runtime import ARCHS, PRECISIONS
 
 from .app import COMMON_CONTROLS, App, Options, write_outputs
 from .input import ScriptedInput, check_script
-from .render import RENDERER_ENV, RENDERERS, display_problem, make_renderer
+from .display import display_problem
+from .render import RENDERER_ENV, RENDERERS, make_renderer
 
 
 def _delta(text: str) -> float:

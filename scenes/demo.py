@@ -16,7 +16,7 @@ from taichi_quantum.cli import OneLineParser  # bad flags: one line and exit sta
 from . import cli
 from .catalog import SCENES
 from .fountain import Fountain
-from .render import display_problem
+from .display import display_problem
 
 OFFSCREEN_FRAMES = 90
 OFFSCREEN_EVERY = 30
