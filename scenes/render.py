@@ -7,6 +7,8 @@ Data flows one way: world render field -> :class:`Painter` -> renderer. Imports 
 (a renderer polls the window into an :class:`~scenes.input.InputState`) and ``scenes.display``
 (the keys GGUI drops).
 """
+import textwrap
+
 import numpy as np
 import taichi as ti
 from taichi.ui.utils import get_field_info
@@ -23,6 +25,7 @@ PANEL_MARGIN_PX = 6
 PANEL_WIDTH_PX = 350  # the HUD panel: lines of about 46 characters of ImGui's default font
 ALERT_WIDTH_PX = 420  # the alert / notice panel, top right, outside the HUD's scrolling part
 TEXT_ROW_PX, WIDGET_ROW_PX, PANEL_CHROME_PX = 17, 23, 34  # ImGui's default font and frame padding
+CHAR_PX, PANEL_PADDING_PX = 7, 18  # ImGui's default font is 7 px a character; a panel's inner padding
 #: GGUI draws this many circles or more by splatting them into an image (:func:`splat`): software
 #: Vulkan (lavapipe) took 215 ms for 100,000 circles at 800x600, the splat and the image 10-25 ms.
 SPLAT_FROM = 5000
@@ -339,6 +342,12 @@ class GGUIRenderer:
         x = w - PANEL_MARGIN_PX - width if right else PANEL_MARGIN_PX
         return x / w, PANEL_MARGIN_PX / h, width / w, height / h
 
+    def wrap(self, lines, width_px: float) -> list:
+        """Text lines wrapped to a panel of ``width_px`` in this window (narrow windows: more rows)."""
+        width = min(width_px, self.size[0] - 2 * PANEL_MARGIN_PX) - PANEL_PADDING_PX
+        columns = max(8, int(width // CHAR_PX))
+        return [piece for line in lines for piece in (textwrap.wrap(line, columns, subsequent_indent="  ") or [""])]
+
     def over_panel(self, pointer) -> bool:
         """Whether the pointer (window coordinates from the bottom-left) is on a panel drawn last frame
         (the panels cannot move: see :meth:`poll`, so these rectangles are where they are)."""
@@ -350,6 +359,7 @@ class GGUIRenderer:
         if self.gui is None:
             self._hud = (lines, alert or notice)
             return
+        lines = self.wrap(lines, PANEL_WIDTH_PX)
         if lines or widgets is not None:
             # ImGui sizes a panel once, when it is made: a panel that needs more rows is made anew
             rows = (max(len(lines), self._rows[0]), max(self._widget_rows, self._rows[1]))
@@ -367,6 +377,7 @@ class GGUIRenderer:
             self._panels.append(rect)
         message, colour = (alert, (1.0, 0.35, 0.35)) if alert else (notice, (1.0, 0.85, 0.3))
         if message:
+            message = "\n".join(self.wrap(message.split("\n"), ALERT_WIDTH_PX))
             rect = self.panel_rect(message.count("\n") + 1, 0, ALERT_WIDTH_PX, right=True)
             with self.gui.sub_window(f"{'alert' if alert else 'notice'}##{self._seat}", *rect) as w:
                 w.text(message, color=colour)
