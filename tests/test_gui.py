@@ -308,3 +308,22 @@ def test_the_panel_stays_put_and_takes_its_own_clicks(display, tmp_path):
         assert notices[0].startswith("compiling midpoint") and notices[-1] == ""
     finally:
         assert win.quit() == 0
+
+
+def test_a_resized_window_keeps_the_aspect_ratio(display, tmp_path):
+    """After a resize the view widens with the window (round circles): the pointer maps to the
+    world through the new aspect ratio."""
+    from scenes.charges import Charges
+
+    win = Window(display, tmp_path, "charges", "--particles", "100", "--no-hud")
+    renderer_or_skip(win, "ggui")
+    try:
+        win.xdotool("windowsize", win.id, "600", "300")
+        win.settle(5)
+        win.move(450, 150)
+        row = win.settle(5)
+        width = Charges.view_height * 600 / 300  # the view's width follows the new window
+        assert float(row["pointer_x"]) == pytest.approx(Charges.view_center[0] + (450 / 600 - 0.5) * width, abs=0.03)
+        assert float(row["pointer_y"]) == pytest.approx(Charges.view_center[1], abs=0.03)
+    finally:
+        assert win.quit() == 0
