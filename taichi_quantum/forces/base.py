@@ -15,7 +15,9 @@ integrators' stage kernels call:
   stage row ``s`` (a spring's force, needed by both its ends); the integrators' stages run it before
   each loop that gathers forces at row ``s``, and ``prepared_force`` then gathers those results.
   By default ``prepare`` does nothing and ``prepared_force`` is ``force``. ``force`` itself needs no
-  ``prepare`` (the implicit solver calls it directly).
+  ``prepare`` (the implicit solver calls it directly). What ``prepare`` stores may depend only on
+  the positions of row ``s``: a stage may gather at another velocity than row ``s``'s (the kicks'
+  extrapolated or iterated velocities), and a fused loop (no coupled generator) never calls it.
 * ``potential(i)``: particle ``i``'s share of the generator's potential energy at row 0 (a pair
   energy is split half to each end).
 * springs only: ``jacobian_apply(i, dx, s)`` and ``jacobian_diagonal(i, s)``, the (clamped) force
