@@ -51,10 +51,6 @@ def cases(tmp: Path) -> dict:
     return out
 
 
-def _available(module: str) -> bool:
-    return (ROOT / (module.replace(".", "/") + ".py")).exists()
-
-
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     """Run every case once (4 at a time); case id -> (returncode, stdout, stderr)."""
@@ -66,8 +62,6 @@ def results(tmp_path_factory):
 
     def run(item):
         name, (module, args) = item
-        if not _available(module):
-            return name, None
         proc = subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, env=env, capture_output=True,
                               text=True, timeout=240)
         return name, (proc.returncode, proc.stdout, proc.stderr)
@@ -78,8 +72,6 @@ def results(tmp_path_factory):
 
 @pytest.mark.parametrize("case", sorted(cases(Path("/tmp"))))
 def test_bad_flag_gives_one_line_and_status_2(results, case):
-    if results[case] is None:
-        pytest.skip(f"{case.split()[0]} does not exist yet")
     code, stdout, stderr = results[case]
     lines = [line for line in stderr.splitlines() if line.strip() and not line.startswith("[Taichi]")]
     assert "Traceback" not in stdout + stderr, stderr[-2000:]
