@@ -1,12 +1,12 @@
 """The scene interface and the frame loop the three scenes share: :class:`Options` (what a scene is
 built from), :class:`Scene` (the base a scene subclasses), :class:`App` (input, common controls,
-simulate, paint, draw, HUD, export, stats) and :func:`write_outputs` (the off-screen stats CSV and
-summary JSON).
+simulate, paint, draw, HUD, export, stats) and :func:`write_outputs` (the off-screen stats CSV,
+summary JSON and, with ``--gif``, the clip).
 
 A scene subclasses :class:`Scene`: it builds its world, turns input into generator parameters and
 says what to draw. Data flows one way: input -> scene -> world -> :class:`~scenes.render.Painter`
 (one kernel that maps the world's render field to screen positions and colours) -> renderer.
-Imports go down only: ``scenes.input`` and ``scenes.render`` below, ``scenes.cli`` above.
+Imports go down only: ``scenes.input``, ``scenes.clip`` and ``scenes.render`` below, ``scenes.cli`` above.
 """
 import csv
 import json
@@ -23,6 +23,7 @@ import numpy as np
 import taichi_quantum as tq
 from taichi_quantum.builders import TICK
 
+from .clip import Clip
 from .input import InputState, ScriptedInput
 from .render import COLOUR_KIND, Painter, View
 
@@ -199,6 +200,7 @@ class App:
         self.first_frame_s = None
         self.rows = []
         self._stats_file = None
+        self.clip = Clip(args.gif) if getattr(args, "gif", None) and args.offscreen else None  # --gif
 
     # -- controls ----------------------------------------------------------------------------------
     def toggle_interpolation(self) -> None:
@@ -401,6 +403,8 @@ class App:
             if path is not None or not a.offscreen:
                 self.draw(path)
             draw_ms = (time.perf_counter() - draw_start) * 1e3
+            if path is not None and self.clip is not None:
+                self.clip.offer(path, self.world.time)  # the time the HUD shows on this frame
             if path is not None and self.first_frame_s is None:
                 self.first_frame_s = time.perf_counter() - _STARTED
             if self.frame > 0:
@@ -483,6 +487,8 @@ def write_outputs(app: App) -> dict:
         writer.writeheader()
         writer.writerows(app.rows)
     summary = app.summary()
+    if app.clip is not None:
+        summary["gif"] = app.clip.save()
     with open(os.path.join(out, f"{name}_summary.json"), "w") as fh:
         json.dump(summary, fh, indent=2)
     return summary

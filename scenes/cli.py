@@ -14,7 +14,7 @@ import re
 import sys
 
 import taichi_quantum as tq
-from taichi_quantum.cli import OneLineParser, check_output_folder, non_negative_int, positive_int
+from taichi_quantum.cli import OneLineParser, check_output_file, check_output_folder, non_negative_int, positive_int
 from taichi_quantum.runtime import ARCHS, PRECISIONS
 
 from .app import COMMON_CONTROLS, App, Options, write_outputs
@@ -60,7 +60,11 @@ def build_parser(scene_cls) -> argparse.ArgumentParser:
               f"renderer: GGUI (Vulkan) by default; without Vulkan the ti.GUI fallback is used (also forced by\n"
               f"  --renderer fallback or {RENDERER_ENV}=fallback). Software Vulkan: apt-get install mesa-vulkan-drivers.\n"
               "off screen: DIR gets NAME_00000.png ... (every K-th frame), NAME_stats.csv (per frame: time, ticks,\n  dropped_time, sim_ratio (simulated / real time, the HUD's slow-motion figure),\n"
-              "  count, energy, timings, scene columns) and NAME_summary.json (fps, start-to-first-frame time).")
+              "  count, energy, timings, scene columns) and NAME_summary.json (fps, start-to-first-frame time).\n"
+              "clip: --gif PATH also makes an animated GIF of the written frames (one 32-colour palette), at\n"
+              "  real speed: each frame lasts the simulated time since the last (whole centiseconds, rounded on\n"
+              "  the running clock, so the delays add up to the t = ... on the last frame); frames under 20 ms\n"
+              "  apart are left out. Keep it small with --size (e.g. 480x360), --frames and --every.")
     p = OneLineParser(prog=f"python -m scenes.{scene_cls.name}", description=f"{scene_cls.title}: {scene_cls.summary}",
                 epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--arch", choices=[a for a in ARCHS], default="cpu", help="Taichi backend (default cpu)")
@@ -76,6 +80,8 @@ def build_parser(scene_cls) -> argparse.ArgumentParser:
                    help="frames to run (default: 120 off screen, unlimited in a window; 0 = unlimited in a window)")
     p.add_argument("--out", default="out", metavar="DIR", help="folder for frames, stats and screenshots (default out)")
     p.add_argument("--every", type=positive_int, metavar="K", default=1, help="off screen, write every K-th frame (default 1)")
+    p.add_argument("--gif", default=None, metavar="PATH",
+                   help="off screen, also write the frames as an animated GIF at real speed (see clip below)")
     p.add_argument("--size", type=_size, metavar="WxH", default=(w, h), help=f"window / image size WxH (default {w}x{h})")
     p.add_argument("--seed", type=non_negative_int, metavar="S", default=0, help="random seed of the initial state (default 0)")
     p.add_argument("--script", default=None, metavar="FILE", help="JSON input script (see below); default: the scene's own off screen")
@@ -103,6 +109,12 @@ def parse_args(scene_cls, argv=None) -> argparse.Namespace:
         if args.offscreen:
             p.error("argument --frames: must be >= 1 off screen")
         args.frames = None
+    if args.gif is not None:
+        if not args.offscreen:
+            p.error("argument --gif: needs --offscreen (the clip is made of the off-screen frames)")
+        if not args.gif.lower().endswith(".gif"):
+            p.error(f"argument --gif: expected a file name ending in .gif, got {args.gif!r}")
+        check_output_file(p, args.gif, "--gif")
     args.script_data = None
     if args.script is not None:
         try:
@@ -157,6 +169,10 @@ def run(scene_cls, argv=None, init: bool = True) -> int:
             fps = f"{summary['fps']:.1f} fps" if summary["fps"] else "fps n/a"
             print(f"{scene.name}: {app.frame} frames ({renderer.name}, {fps}) -> "
                   f"{os.path.join(args.out, scene.name)}_*.png, {scene.name}_stats.csv, {scene.name}_summary.json")
+            gif = summary.get("gif")
+            if gif:
+                print(f"{scene.name}: {gif['path']}: {gif['frames']} frames, {gif['seconds']:.2f} s, "
+                      f"{gif['bytes'] / 1024:,.0f} KiB")
         return status
     finally:
         if app is not None:

@@ -1,6 +1,6 @@
 """The scenes off screen on the CPU backend: frames written and not blank, particles drawn where the
-world says they are, consistent stats, scripted input that has its effect, the registered
-generators, the fallback renderer, divergence handling and the command line.
+world says they are, consistent stats, the --gif clip at simulated speed, scripted input that has its
+effect, the registered generators, the fallback renderer, divergence handling and the command line.
 
 Scenes run inside the test session's Taichi runtime (cpu, f64) with small particle counts and
 images, a few frames each; GGUI needs Vulkan (software Vulkan in CI), the fallback needs nothing.
@@ -16,7 +16,7 @@ import pytest
 from PIL import Image
 
 import taichi_quantum as tq
-from scenes import app, cli, render
+from scenes import app, cli, clip, render
 from scenes.charges import Charges
 from scenes.fountain import Fountain
 from scenes.input import InputState, ScriptedInput, check_script
@@ -139,6 +139,53 @@ def check_stats(r, tmp_path, name, every):
     summary = json.loads((tmp_path / f"{name}_summary.json").read_text())
     assert summary["frames"] == 6 and summary["particles"] == r.scene.world.count
     assert summary["first_frame_s"] > 0
+
+
+# -- the clip (--gif) ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("renderer", ["ggui", "fallback"])
+def test_gif_clip_plays_at_simulated_speed(offscreen, tmp_path, renderer, ggui_available):
+    """A short run's GIF opens, has one frame per written frame, and its delays add up to the
+    simulated time the HUD shows on its last frame (GIF delays are whole centiseconds)."""
+    if renderer == "ggui" and not ggui_available:
+        pytest.skip("GGUI needs Vulkan (apt-get install mesa-vulkan-drivers)")
+    path = tmp_path / "clips" / "fountain.gif"
+    r = offscreen(Fountain, "--frames", "10", "--every", "3", "--gif", str(path), renderer=renderer)
+    assert r.status == 0
+    written = [row for row in r.rows if row["image"]]
+    assert [int(row["frame"]) for row in written] == [0, 3, 6, 9]
+    with Image.open(path) as gif:
+        assert gif.size == (200, 150) and gif.n_frames == len(written) and gif.info.get("loop") == 0
+        delays = []
+        for k in range(gif.n_frames):
+            gif.seek(k)
+            delays.append(gif.info["duration"])
+    shown = float(written[-1]["time"])  # the HUD's t = ... on the last frame of the clip
+    assert f"t = {shown:.3f} s" in r.app.hud_lines()[1]  # (the world's time has not moved since)
+    assert sum(delays) / 1000 == pytest.approx(shown, abs=0.005 + 1e-9)  # half a cs
+    for a, b, delay in zip([0.0] + [float(w["time"]) for w in written], [float(w["time"]) for w in written], delays):
+        assert delay == pytest.approx((b - a) * 1000, abs=10)  # each frame lasts the time simulated before it
+    assert r.summary["gif"]["frames"] == len(written) and r.summary["gif"]["bytes"] == path.stat().st_size
+
+
+def test_clip_rounds_on_the_running_clock_and_skips_short_delays(tmp_path):
+    """Every frame offered at 60 frames/s (16.7 ms, under 2 cs apart on the rounded clock now and
+    then) and in slow motion (1 ms apart): no delay under 20 ms, and the delays add up to the last
+    frame's time within 5 ms."""
+    for step, count in ((1 / 60, 40), (0.001, 200)):
+        c = clip.Clip(str(tmp_path / f"clip_{count}.gif"))
+        for k in range(1, count + 1):
+            png = tmp_path / f"frame_{count}_{k}.png"
+            image = Image.new("RGB", (16, 16), (5, 5, 10))
+            image.putpixel((k % 16, k // 16 % 16), (255, 200, 90))  # a dot moving over the frames
+            image.save(png)
+            c.offer(str(png), k * step)
+        delays = c.delays_ms()
+        assert min(delays) >= 10 * clip.MIN_DELAY_CS and all(d % 10 == 0 for d in delays)
+        assert sum(delays) / 1000 == pytest.approx(c.times[-1], abs=0.005 + 1e-9)  # half a cs
+        assert len(c.frames) >= count * step * 100 / 4  # not more than 4 cs apart: frames kept
+        figures = c.save()
+        with Image.open(figures["path"]) as gif:
+            assert gif.n_frames == len(c.frames) == figures["frames"]
 
 
 # -- scripted input has its effect in the world -------------------------------------------------------
@@ -331,7 +378,8 @@ def test_bad_scripts_are_rejected(bad):
 @pytest.mark.parametrize("argv", [["--frames", "x"], ["--particles", "0"], ["--size", "10x10"], ["--size", "big"],
                                   ["--delta", "-1"], ["--delta", "nan"], ["--every", "0"], ["--integrator", "nope"],
                                   ["--arch", "tpu"], ["--bogus"], ["--offscreen", "--frames", "0"],
-                                  ["--script", "/nonexistent.json"]])
+                                  ["--script", "/nonexistent.json"], ["--gif", "clip.gif"],
+                                  ["--offscreen", "--gif", "clip.png"]])
 def test_bad_flags_give_one_line_and_status_2(argv, capsys):
     with pytest.raises(SystemExit) as exit_info:
         cli.parse_args(Fountain, argv)
