@@ -8,6 +8,10 @@ and reports, per scene: ticks per second, the resident memory (RSS) after warm-u
 (their difference is the growth), and whether the state stayed finite (the engine's divergence
 checks run every ``check_every`` ticks, and the whole state is checked on the host at every report
 and at the end). Exit status 0 when every scene stayed finite, 1 when one diverged, 2 for bad flags.
+
+Progress: a ``rich`` bar per scene (ticks, ticks per second, RSS, finite) on a terminal; otherwise
+(a log, CI, a pipe) one plain line every ``--report-every`` seconds. The table and the ``--json``
+lines are plain prints either way, so a pipe can parse them.
 """
 from __future__ import annotations
 
@@ -19,6 +23,8 @@ import sys
 import time
 
 import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
 
 import taichi_quantum as tq
 from taichi_quantum.cli import OneLineParser, positive_int
@@ -29,6 +35,7 @@ from .catalog import SCENES
 from .input import ScriptedInput
 
 WARMUP_FRAMES = 30  # compiles every kernel before the clock and the memory baseline start
+BAR_EVERY_S = 0.25  # a terminal's bar is redrawn this often (the host finite check stays at --report-every)
 
 
 def rss_mib() -> float:
@@ -43,9 +50,59 @@ def rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+class LineProgress:
+    """Progress as plain lines (not a terminal): one per ``update``, which comes every ``every`` s."""
+
+    def __init__(self, every: float, log=print):
+        self.every, self.log = every, log
+
+    def start(self, name: str, ticks: int) -> None:
+        self.name = name
+
+    def update(self, done: int, ticks_per_s: float, rss: float, finite: bool) -> None:
+        self.log(f"  {self.name}: {done:,} ticks, {ticks_per_s:,.0f} ticks/s, RSS {rss:.1f} MiB, "
+                 f"{'finite' if finite else 'NOT FINITE'}", flush=True)
+
+    def stop(self, done: int, ticks_per_s: float, rss: float, finite: bool) -> None:
+        pass  # the table follows
+
+
+class BarProgress:
+    """Progress as a ``rich`` bar on a terminal, redrawn every ``BAR_EVERY_S``; it stays on screen."""
+
+    every = BAR_EVERY_S
+
+    def __init__(self, console: Console):
+        self.console = console
+
+    def start(self, name: str, ticks: int) -> None:
+        self.bar = Progress(TextColumn("  {task.description:<8}"), BarColumn(bar_width=12), TaskProgressColumn(),
+                            TextColumn("{task.fields[rate]} ticks/s  RSS {task.fields[rss]}  {task.fields[finite]}"),
+                            TimeRemainingColumn(), console=self.console)  # fits 80 columns
+        self.task = self.bar.add_task(name, total=ticks, rate="-", rss="-", finite="warming up")
+        self.bar.start()
+
+    def update(self, done: int, ticks_per_s: float, rss: float, finite: bool) -> None:
+        self.bar.update(self.task, completed=done, rate=f"{ticks_per_s:,.0f}", rss=f"{rss:.0f} MiB",
+                        finite="finite" if finite else "NOT FINITE")
+
+    def stop(self, done: int, ticks_per_s: float, rss: float, finite: bool) -> None:
+        self.update(done, ticks_per_s, rss, finite)  # the bar stays on screen with the final figures
+        self.bar.stop()
+
+
+def make_progress(report_every: float, console: Console | None = None):
+    """A bar where stdout is a terminal (``rich`` decides), plain lines elsewhere."""
+    console = console or Console()
+    return BarProgress(console) if console.is_terminal else LineProgress(report_every)
+
+
 def soak_scene(name: str, ticks: int, particles: int | None, integrator: str | None, report_every: float,
-               log=print) -> dict:
-    """Run one scene's physics for at least ``ticks`` ticks; returns the measured figures."""
+               progress=None) -> dict:
+    """Run one scene's physics for at least ``ticks`` ticks; returns the measured figures. The state
+    is checked on the host every ``report_every`` s; ``progress`` (default: plain lines then) is
+    updated every ``progress.every`` s."""
+    progress = progress or LineProgress(report_every)
     scene_cls = SCENES[name]
     options = Options(particles=particles or scene_cls.default_particles,
                           integrator=integrator or scene_cls.default_integrator, delta=scene_cls.default_delta)
@@ -73,25 +130,29 @@ def soak_scene(name: str, ticks: int, particles: int | None, integrator: str | N
         return bool(np.all(np.isfinite(world.positions())) and np.all(np.isfinite(world.velocities())))
 
     start_ticks, rss_start, t0 = world.ticks, None, time.perf_counter()
+    progress.start(name, ticks)
     try:
         for _ in range(WARMUP_FRAMES):
             one_frame()
         start_ticks, rss_start = world.ticks, rss_mib()
-        t0 = last = time.perf_counter()
+        t0 = checked = shown = time.perf_counter()
         while world.ticks - start_ticks < ticks and result["finite"]:
             one_frame()
             now = time.perf_counter()
-            if now - last >= report_every:
-                last = now
-                done = world.ticks - start_ticks
+            if now - checked >= report_every:
+                checked = now
                 result["finite"] = finite()
-                log(f"  {name}: {done:,} ticks, {done / (now - t0):,.0f} ticks/s, RSS {rss_mib():.1f} MiB, "
-                    f"{'finite' if result['finite'] else 'NOT FINITE'}", flush=True)
+            if now - shown >= progress.every:
+                shown = now
+                done = world.ticks - start_ticks
+                progress.update(done, done / (now - t0), rss_mib(), result["finite"])
         result["finite"] = result["finite"] and finite()
     except tq.SimulationDiverged as err:
         result.update(finite=False, diverged=str(err))
     finally:
         elapsed = time.perf_counter() - t0
+        done = world.ticks - start_ticks
+        progress.stop(done, done / elapsed if elapsed else 0.0, rss_mib(), result["finite"])
         result.update(ticks=world.ticks - start_ticks, frames=frame, seconds=round(elapsed, 3),
                       simulated_s=round(world.tick_time, 3), rss_start_mib=None if rss_start is None else round(rss_start, 1),
                       rss_end_mib=round(rss_mib(), 1))
@@ -125,7 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arch", choices=list(ARCHS), default="cpu", help="Taichi backend (default cpu)")
     p.add_argument("--precision", choices=list(PRECISIONS), default="f32", help="real type (default f32, as the scenes)")
     p.add_argument("--threads", type=positive_int, default=None, metavar="N", help="CPU threads (default: all)")
-    p.add_argument("--report-every", type=float, default=30.0, metavar="S", help="progress line every S seconds")
+    p.add_argument("--report-every", type=float, default=30.0, metavar="S",
+                   help="check the state on the host (and, off a terminal, print a progress line) every S seconds")
     p.add_argument("--json", action="store_true", help="also print one JSON line per scene")
     return p
 
@@ -137,9 +199,10 @@ def main(argv=None) -> int:
         p.error(f"argument --report-every: must be a positive number of seconds, got {args.report_every}")
     tq.init(arch=args.arch, precision=args.precision, threads=args.threads)
     results = []
+    progress = make_progress(args.report_every)
     for name in SCENES if args.scene == "all" else (args.scene,):
         print(f"soak: {name} for {args.ticks:,} ticks ...", flush=True)
-        results.append(soak_scene(name, args.ticks, args.particles, args.integrator, args.report_every))
+        results.append(soak_scene(name, args.ticks, args.particles, args.integrator, args.report_every, progress))
         if args.json:
             print(json.dumps(results[-1]), flush=True)
     print(table(results))

@@ -1,11 +1,13 @@
 """The scenes off screen on the CPU backend: frames written and not blank, particles drawn where the
 world says they are, consistent stats, the --gif clip at simulated speed, scripted input that has its
-effect, the registered generators, the fallback renderer, divergence handling and the command line.
+effect, the registered generators, the fallback renderer, divergence handling, the command line and
+the soak's progress (a bar on a terminal, plain lines elsewhere).
 
 Scenes run inside the test session's Taichi runtime (cpu, f64) with small particle counts and
 images, a few frames each; GGUI needs Vulkan (software Vulkan in CI), the fallback needs nothing.
 """
 import csv
+import io
 import json
 import os
 import subprocess
@@ -14,9 +16,10 @@ import sys
 import numpy as np
 import pytest
 from PIL import Image
+from rich.console import Console
 
 import taichi_quantum as tq
-from scenes import app, cli, clip, render
+from scenes import app, cli, clip, render, soak
 from scenes.charges import Charges
 from scenes.fountain import Fountain
 from scenes.input import InputState, ScriptedInput, check_script
@@ -186,6 +189,25 @@ def test_clip_rounds_on_the_running_clock_and_skips_short_delays(tmp_path):
         figures = c.save()
         with Image.open(figures["path"]) as gif:
             assert gif.n_frames == len(c.frames) == figures["frames"]
+
+
+# -- the soak's progress ----------------------------------------------------------------------------------
+def test_soak_progress_is_a_bar_on_a_terminal_and_plain_lines_elsewhere(capsys):
+    """Off a terminal one plain line per report; on one (rich decides) a bar that ends at 100 %."""
+    lines = []
+    plain = soak.make_progress(0.0, Console(file=io.StringIO(), force_terminal=False))
+    assert isinstance(plain, soak.LineProgress)
+    plain.log = lambda text, flush=False: lines.append(text)
+    result = soak.soak_scene("springs", 40, 64, None, 0.0, plain)
+    assert result["finite"] and result["ticks"] >= 40
+    assert lines and all(line.startswith("  springs: ") and line.endswith("finite") for line in lines)
+    screen = io.StringIO()
+    bar = soak.make_progress(0.0, Console(file=screen, force_terminal=True, width=80))
+    assert isinstance(bar, soak.BarProgress)
+    assert soak.soak_scene("springs", 40, 64, None, 0.0, bar)["finite"]
+    text = screen.getvalue()
+    assert "springs" in text and "100%" in text and "ticks/s" in text and "finite" in text
+    assert capsys.readouterr().out == ""  # nothing went around the progress object
 
 
 # -- scripted input has its effect in the world -------------------------------------------------------
