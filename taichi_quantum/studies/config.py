@@ -56,7 +56,7 @@ FULL = StudyConfig(name="full", particles=256, large_particles=65_536, large_pro
                    network_side=6, cluster_size=12, min_steps=8, levels=9, repeats=3, single_run_seconds=0.3,
                    max_run_seconds=2.0, large_max_run_seconds=1.0, tick_loop_steps=512, stability_ticks=2000,
                    stiff_ticks=1000, stiff_sweep_decades=0.5, stiff_bisections=6, extreme_ticks=240,
-                   extreme_integrators=None, extreme_cases=None, long_ticks=1_000_000, long_seconds=300.0,
+                   extreme_integrators=None, extreme_cases=None, long_ticks=1_000_000, long_seconds=180.0,
                    f32_problems=("oscillator",))
 
 QUICK = StudyConfig(name="quick", particles=32, large_particles=65_536, large_problems=("oscillator",),

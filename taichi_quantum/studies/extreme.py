@@ -240,8 +240,8 @@ def long_run_study(integrators, ticks: int, max_seconds: float, progress,
                    samples: int = 60) -> tuple[list[dict], list[dict]]:
     """Energy drift of each integrator over ``ticks`` ticks of TICK on oscillators at ``LONG_Z``,
     advanced by one ``world.run`` per sample (one kernel launch each for the explicit integrators;
-    implicit Euler launches once per tick), cut short after ``max_seconds`` (at a sample point; the
-    rows give the ticks actually run).
+    implicit Euler launches once per tick), cut short after about ``max_seconds`` (the last sample
+    moves to where the rate so far puts the cap; the rows give the ticks actually run).
 
     Returns (summary rows ``integrator, z, ticks, drift, max_deviation, theory_drift, seconds``,
     series rows ``integrator, z, tick, deviation`` at about ``samples`` tick counts spaced evenly in
@@ -268,10 +268,15 @@ def long_run_study(integrators, ticks: int, max_seconds: float, progress,
             with np.errstate(all="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 for mark in marks:
-                    if time.perf_counter() - start >= max_seconds:
+                    elapsed = time.perf_counter() - start
+                    if elapsed >= max_seconds:
                         break
-                    world.run(int(mark) - done, TICK)
-                    done = int(mark)
+                    step = int(mark) - done
+                    if done and elapsed + elapsed / done * step > max_seconds:
+                        # the last sample at the cap: as many ticks as the rate so far says still fit
+                        step = max(1, int((max_seconds - elapsed) * done / elapsed))
+                    world.run(step, TICK)
+                    done += step
                     x, v = world.positions(), world.velocities()
                     energy = 0.5 * np.sum(v * v, axis=1) + 0.5 * w * w * np.sum(x * x, axis=1)
                     deviation = energy / e0 - 1
