@@ -59,3 +59,28 @@ def test_the_theory_page_covers_every_integrator():
     table = text[text.index("## At a glance"):text.index("## Force laws")]
     for name in tq.INTEGRATORS:
         assert f"| `{name}` |" in table, name
+
+
+NUMBER = re.compile(r"\d[\d,]*(?:\.\d+)?(?:e[+-]?\d+)?")
+
+
+def figure_blocks():
+    """(cited file, text) of each README block that starts with ``<!-- figures: PATH -->``; a block
+    ends at the next such marker or heading."""
+    text = (ROOT / "README.md").read_text()
+    parts = re.split(r"<!-- figures: (\S+) -->", text)
+    for path, block in zip(parts[1::2], parts[2::2]):
+        yield path, re.split(r"^#+ |<!--", block, flags=re.M)[0]
+
+
+def test_readme_figures_come_from_the_generated_files():
+    """Every number in a README figures block stands in the generated file it cites, so the README
+    cannot drift from what the report, the benchmarks or the test timing measured."""
+    blocks = list(figure_blocks())
+    assert len(blocks) >= 5
+    missing = []
+    for path, block in blocks:
+        cited = set(NUMBER.findall((ROOT / path).read_text()))
+        text = re.sub(r"\([^)]*\.(?:md|png|gif)[^)]*\)", "", block)  # links name files, not figures
+        missing += [f"{path}: {n}" for n in NUMBER.findall(text) if n not in cited]
+    assert not missing
