@@ -75,13 +75,13 @@ class DivergenceMonitor:
         e_kin, e_pot = state.energy_shares(n)
         self.set_reference(math.fsum(e_kin.tolist() + np.abs(e_pot).tolist()))
 
-    def energy_violation(self, state, inv_mass: np.ndarray, n: int) -> tuple[int, str] | None:
+    def energy_violation(self, state, inv_mass: np.ndarray, n: int, serial: bool) -> tuple[int, str] | None:
         """(lowest particle, what was found) if a particle's kinetic energy is above the bound:
         one reduction kernel on the device (the state stays there), deterministic (integer min)."""
         bound = self.energy_bound()
         if not n or bound is None:
             return None
-        first = state.first_above_kinetic(n, bound)
+        first = state.first_above_kinetic(n, bound, serial)
         if first >= n:
             return None
         v = state.read_rows(n, state.v)[first]

@@ -23,7 +23,7 @@ from taichi_quantum.studies import FULL, QUICK, plots
 from taichi_quantum.studies.accuracy import fastest, fit_orders, run_problem
 from taichi_quantum.studies.extreme import CASES, extreme_study, long_run_study
 from taichi_quantum.studies.problems import all_problems, exact_problems
-from taichi_quantum.studies.progress import Progress
+from taichi_quantum.progress import Progress
 from taichi_quantum.studies.stability import (amplification_study, damped_eigenvalues, stability_regions,
                                               stiffness_study)
 from taichi_quantum.studies.writeup import DAMPED_Z, DAMPED_ZETA, markdown

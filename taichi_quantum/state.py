@@ -90,10 +90,11 @@ class ParticleState:
                 out[i, d] = row[0, i][d]
 
     @ti.kernel
-    def first_above_kinetic(self, n: ti.i32, bound: float) -> ti.i32:
+    def first_above_kinetic(self, n: ti.i32, bound: float, serial: ti.template()) -> ti.i32:
         """Lowest index of a movable particle whose kinetic energy ``|v|^2 / (2 w)`` exceeds
         ``bound``, n if none (an integer ``atomic_min``: the same answer on every thread count)."""
         first = n
+        ti.loop_config(serialize=serial)
         for i in range(n):
             w = self.inv_mass[i]
             if w > 0 and 0.5 * self.v[0, i].dot(self.v[0, i]) > bound * w:
@@ -107,8 +108,10 @@ class ParticleState:
                 out[i, d] = self.render[i][d]
 
     @ti.kernel
-    def interpolate(self, n: ti.i32, remaining: ti.f64):
-        """Render positions ``x + remaining * v`` (the course's ``interpolate``)."""
+    def interpolate(self, n: ti.i32, remaining: ti.f64, serial: ti.template()):
+        """Render positions ``x + remaining * v`` (the course's ``interpolate``); ``serial``: on the
+        launching thread (``Stages.serial``: a small world's frame pays no thread-pool wake-up)."""
+        ti.loop_config(serialize=serial)
         for i in range(n):
             self.render[i] = ti.cast(self.x[0, i] + ti.cast(remaining, self.real) * self.v[0, i], ti.f32)
 

@@ -424,7 +424,7 @@ class World:
 
     def _interpolate(self, remaining: float) -> None:
         if self.count:
-            self._state.interpolate(self.count, remaining)
+            self._state.interpolate(self.count, remaining, self.stages.serial)
 
     # -- diagnostics -------------------------------------------------------------------------------
     def check_divergence(self) -> None:
@@ -479,7 +479,7 @@ class World:
         if self._monitor.energy_reference is None:
             self._take_energy_reference()
             return
-        found = self._monitor.energy_violation(self._state, self._particles.inv_mass, n)
+        found = self._monitor.energy_violation(self._state, self._particles.inv_mass, n, self.stages.serial)
         if found is not None:
             raise SimulationDiverged(self.ticks, self.tick_time, found[0], self._likely_cause(), "energy", found[1])
 

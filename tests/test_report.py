@@ -17,7 +17,7 @@ import taichi_quantum as tq
 from taichi_quantum.builders import highest_frequency
 from taichi_quantum.integrators import REGISTRY
 from taichi_quantum.studies.accuracy import fit_order
-from taichi_quantum.studies.progress import Progress
+from taichi_quantum.progress import Progress
 from taichi_quantum.studies.stability import damped_eigenvalues, predicted_z, stability_regions
 
 ROOT = Path(__file__).resolve().parents[1]

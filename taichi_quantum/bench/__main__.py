@@ -29,6 +29,7 @@ from pathlib import Path
 
 import taichi_quantum as tq
 from taichi_quantum.cli import OneLineParser, check_output_file, positive_int
+from taichi_quantum.progress import Progress
 
 from .doc import FOUNTAIN_BYTES, markdown, targets, targets_markdown, write_doc
 from .harness import BENCH_INTEGRATORS, Result, Timer, add_run_flags, bench_triad, load_average
@@ -112,22 +113,31 @@ def main(argv=None) -> int:
             if args.json:
                 print(json.dumps(asdict(r)), flush=True)
 
-    if "triad" in args.workloads:
-        emit([bench_triad(timer, args.triad)])
-        if "fountain" in args.workloads:  # the same bytes as one fountain tick (16 B per triad element)
-            sized = bench_triad(timer, FOUNTAIN_BYTES * args.fountain // 16)
-            sized.extra.update(kind="fountain-sized", note="as many bytes moved as one fountain tick")
-            emit([sized])
-    for name, work in PAIR_WORKLOADS.items():
-        if name in args.workloads:  # the all-pairs charges take fewer repeats
-            timers = (Timer(max(3, args.repeats // 2)), Timer(3)) if work.pairs else (timer, np_timer)
-            emit(bench_pair(work, sizes[name], args.integrators, *timers))
-    if "small" in args.workloads:
-        emit(bench_small(timer, np_timer))
-    if "overhead" in args.workloads:
-        emit(bench_overhead(timer))
-    if set(SCENE_WORKLOADS) & set(args.workloads):
-        scene_rows(args, emit)
+    steps = (["triad"] if "triad" in args.workloads else []) + [n for n in PAIR_WORKLOADS if n in args.workloads]
+    steps += [n for n in ("small", "overhead") if n in args.workloads]
+    steps += ["scenes"] if set(SCENE_WORKLOADS) & set(args.workloads) else []
+    with Progress(len(steps)) as progress:
+        if "triad" in args.workloads:
+            emit([bench_triad(timer, args.triad)])
+            if "fountain" in args.workloads:  # the same bytes as one fountain tick (16 B per triad element)
+                sized = bench_triad(timer, FOUNTAIN_BYTES * args.fountain // 16)
+                sized.extra.update(kind="fountain-sized", note="as many bytes moved as one fountain tick")
+                emit([sized])
+            progress.advance("triad")
+        for name, work in PAIR_WORKLOADS.items():
+            if name in args.workloads:  # the all-pairs charges take fewer repeats
+                timers = (Timer(max(3, args.repeats // 2)), Timer(3)) if work.pairs else (timer, np_timer)
+                emit(bench_pair(work, sizes[name], args.integrators, *timers))
+                progress.advance(name)
+        if "small" in args.workloads:
+            emit(bench_small(timer, np_timer))
+            progress.advance("small")
+        if "overhead" in args.workloads:
+            emit(bench_overhead(timer))
+            progress.advance("overhead")
+        if set(SCENE_WORKLOADS) & set(args.workloads):
+            scene_rows(args, emit)
+            progress.advance("scenes")
     rows = targets(results)
     if not args.json:
         print(markdown(results))

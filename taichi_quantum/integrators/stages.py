@@ -158,12 +158,14 @@ class Stages:
     @ti.kernel
     def kick(self, n: ti.i32, c: float):
         """v += c a (leapfrog's velocity lead put in or taken out)."""
+        ti.loop_config(serialize=self.serial)
         for i in range(n):
             self.v[0, i] += c * self.a[0, i]
 
     @ti.kernel
     def energy(self, n: ti.i32, lead: float):
         """Per-particle energy shares into ``e_kin``/``e_pot`` (summed on the host in a fixed order)."""
+        ti.loop_config(serialize=self.serial)
         for i in range(n):
             ek = ti.cast(0.0, self.real)
             ep = ti.cast(0.0, self.real)
@@ -186,6 +188,7 @@ class Stages:
         """Lowest index of a particle whose position or velocity is not finite, n if none (an
         integer ``atomic_min``: the same answer on every thread count)."""
         first = n
+        ti.loop_config(serialize=self.serial)
         for i in range(n):
             bad = False
             for d in ti.static(range(self.dim)):

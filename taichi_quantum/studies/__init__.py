@@ -2,7 +2,7 @@
 (``stability``, ``extreme``), put together by ``python -m taichi_quantum.report``.
 
 Every study takes a :class:`StudyConfig` (``QUICK`` for CI, ``FULL`` for the committed report) and a
-:class:`~taichi_quantum.studies.progress.Progress`, and returns plain rows (lists of dicts) that the
+:class:`~taichi_quantum.progress.Progress`, and returns plain rows (lists of dicts) that the
 report writes as CSV, plots and tables. Integrators are taken from ``tq.INTEGRATORS`` at run time,
 their theoretical order and force evaluations per step from ``integrators.REGISTRY``.
 """

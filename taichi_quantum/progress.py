@@ -1,5 +1,5 @@
-"""Progress of long studies on stderr: a ``rich`` progress bar on a terminal, a plain line per 10%
-otherwise (a log file or CI stays readable)."""
+"""Progress of long work (the studies, the benchmarks) on stderr: a ``rich`` progress bar on a
+terminal, a plain line per 10% otherwise (a log file or CI stays readable)."""
 from __future__ import annotations
 
 import sys
