@@ -25,6 +25,28 @@ def _fingerprint(world) -> tuple:
             world.ticks, world.energy()["total"])
 
 
+def _both_ways(world, ticks: int, dt=None) -> tuple:
+    """The state and clock steps after ``ticks`` calls of tick(dt), and after one run(ticks, dt),
+    each from the same start in the same world (one world: its kernels compile once). The start is
+    written back with respawn, which also drops the integrators' caches, so both begin alike."""
+    ids = np.arange(world.count)
+    x0, v0 = world.positions(), world.velocities()
+    out = []
+    for batch in (False, True):
+        world.respawn(ids, x0, v0)
+        before = world.to_checkpoint()[0]
+        if batch:
+            assert world.run(ticks, dt) == ticks
+        else:
+            for _ in range(ticks):
+                world.tick(world.delta if dt is None else dt)
+        after = world.to_checkpoint()[0]
+        out.append((world.positions().tobytes(), world.velocities().tobytes(), world.energy()["total"],
+                    after["time"] - before["time"], after["tick_time"] - before["tick_time"],
+                    after["ticks"] - before["ticks"]))
+    return tuple(out)
+
+
 def _big_world(make_world, integrator: str):
     """Enough all-pairs work that the world runs its loops in parallel (one launch per tick)."""
     n = 160
@@ -41,34 +63,32 @@ def _big_world(make_world, integrator: str):
 
 @pytest.mark.parametrize("integrator", tq.INTEGRATORS)
 def test_run_equals_a_tick_loop(precision, make_world, integrator):
-    worlds = [random_world(make_world, np.random.default_rng(3), integrator) for _ in range(2)]
-    for world in worlds:
-        world.check_every = 25
-        world.tick(1e-3)  # a first tick alone, so a batch starts from a warm cache too
-    for _ in range(130):
-        worlds[0].tick(2e-3)
-    assert worlds[1].run(130, 2e-3) == 130
-    assert worlds[1].stages.serial
-    assert _fingerprint(worlds[0]) == _fingerprint(worlds[1])
+    world = random_world(make_world, np.random.default_rng(3), integrator)
+    world.check_every = 25
+    world.tick(1e-3)  # compiled, and a cache to drop
+    looped, batched = _both_ways(world, 130, 2e-3)
+    assert world.stages.serial
+    assert looped == batched
 
 
 @pytest.mark.parametrize("integrator", ["semi_implicit_euler", "leapfrog", "rk4", "forest_ruth"])
 def test_run_equals_a_tick_loop_in_a_parallel_world(precision, make_world, integrator):
-    worlds = [_big_world(make_world, integrator) for _ in range(2)]
-    for _ in range(20):
-        worlds[0].tick(1 / 240)
-    worlds[1].run(20)  # dt defaults to delta
-    assert _fingerprint(worlds[0]) == _fingerprint(worlds[1])
+    world = _big_world(make_world, integrator)
+    looped, batched = _both_ways(world, 20)  # dt defaults to delta
+    assert looped == batched
 
 
 def test_simulate_runs_its_ticks_like_tick(precision, make_world):
-    worlds = [random_world(make_world, np.random.default_rng(5), "rk4") for _ in range(2)]
-    for _ in range(10):
-        assert worlds[0].simulate(1 / 60) == 4
-    for _ in range(40):
-        worlds[1].tick(1 / 240)
-    a, b = _fingerprint(worlds[0]), _fingerprint(worlds[1])
-    assert a[:2] == b[:2] and a[4] == b[4] and a[3] == b[3]
+    world = random_world(make_world, np.random.default_rng(5), "rk4")
+    ids, x0, v0 = np.arange(world.count), world.positions(), world.velocities()
+    states = []
+    for frames in (True, False):
+        world.respawn(ids, x0, v0)
+        start = world.ticks
+        for _ in range(10 if frames else 40):
+            assert (world.simulate(1 / 60) == 4) if frames else world.tick(1 / 240) is None
+        states.append((world.positions().tobytes(), world.velocities().tobytes(), world.ticks - start))
+    assert states[0] == states[1]
 
 
 def _unstable(make_world):
