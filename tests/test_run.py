@@ -20,6 +20,15 @@ def precision(request):
     tq.init(arch="cpu", precision="f64")
 
 
+@pytest.fixture(scope="module")
+def shared(precision):
+    """One every-generator world per precision; each test switches its integrator (only the tick
+    kernel compiles again) and starts it from the same state."""
+    world = random_world(tq.World, np.random.default_rng(3), "rk4", check_every=25)
+    yield world
+    world.close()
+
+
 def _fingerprint(world) -> tuple:
     return (world.positions().tobytes(), world.velocities().tobytes(), world.time, world.tick_time,
             world.ticks, world.energy()["total"])
@@ -62,9 +71,9 @@ def _big_world(make_world, integrator: str):
 
 
 @pytest.mark.parametrize("integrator", tq.INTEGRATORS)
-def test_run_equals_a_tick_loop(precision, make_world, integrator):
-    world = random_world(make_world, np.random.default_rng(3), integrator)
-    world.check_every = 25
+def test_run_equals_a_tick_loop(shared, integrator):
+    world = shared
+    world.integrator = integrator
     world.tick(1e-3)  # compiled, and a cache to drop
     looped, batched = _both_ways(world, 130, 2e-3)
     assert world.stages.serial
