@@ -15,10 +15,29 @@ def test_the_reference_implements_every_explicit_integrator():
     assert sorted(reference.INTEGRATORS) == sorted(EXPLICIT)
 
 
+@pytest.fixture(scope="module")
+def worlds():
+    """One random every-generator world per dimension, built once; a test switches its
+    integrator and writes its start state back (only the tick kernel compiles again)."""
+    made = {}
+
+    def get(dim):
+        if dim not in made:
+            world = random_world(tq.World, np.random.default_rng(12345), "euler", dim=dim, damping=0.6)
+            made[dim] = (world, world.positions(), world.velocities())
+        return made[dim]
+
+    yield get
+    for world, _, _ in made.values():
+        world.close()
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize("integrator", EXPLICIT)
-def test_random_world_matches_reference(make_world, rng, integrator, dim):
-    world = random_world(make_world, rng, integrator, dim=dim, damping=0.6)
+def test_random_world_matches_reference(worlds, integrator, dim):
+    world, x0, v0 = worlds(dim)
+    world.integrator = integrator
+    world.respawn(np.arange(world.count), x0, v0)
     ref = Reference.from_world(world)
     for _ in range(40):
         world.tick(2e-3)
