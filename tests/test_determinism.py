@@ -40,6 +40,7 @@ def test_two_runs_are_identical(make_world, integrator):
     digests = []
     for _ in range(2):
         world = _grid_world(make_world, integrator)
+        assert not world.stages.serial  # parallel loops: the thread-count test below means something
         for _ in range(30):
             world.simulate(1 / 60)
         digests.append(_digest(world))
