@@ -90,6 +90,24 @@ def test_bitwise_determinism(vulkan, make_world):
     assert run() == run()
 
 
+@pytest.mark.parametrize("integrator", tq.INTEGRATORS)
+def test_run_equals_a_tick_loop(vulkan, make_world, integrator):
+    """run() on Vulkan (parallel worlds: one launch per tick) gives the bits of a tick loop."""
+    world = random_world(make_world, np.random.default_rng(3), integrator, damping=0.6, check_every=25)
+    world.tick(1e-3)
+    ids, x0, v0 = np.arange(world.count), world.positions(), world.velocities()
+    states = []
+    for batch in (False, True):
+        world.respawn(ids, x0, v0)
+        if batch:
+            world.run(60, 2e-3)
+        else:
+            for _ in range(60):
+                world.tick(2e-3)
+        states.append(world.positions().tobytes() + world.velocities().tobytes())
+    assert not world.stages.serial and states[0] == states[1]
+
+
 @pytest.mark.parametrize("integrator", ["rk4", "implicit_euler"])
 def test_oscillator_matches_the_exact_solution(vulkan, make_world, integrator):
     world = make_world(capacity=2, integrator=integrator, gravity_enabled=False)
