@@ -65,12 +65,10 @@ NUMBER = re.compile(r"\d[\d,]*(?:\.\d+)?(?:e[+-]?\d+)?")
 
 
 def figure_blocks():
-    """(cited file, text) of each README block that starts with ``<!-- figures: PATH -->``; a block
-    ends at the next such marker or heading."""
-    text = (ROOT / "README.md").read_text()
-    parts = re.split(r"<!-- figures: (\S+) -->", text)
-    for path, block in zip(parts[1::2], parts[2::2]):
-        yield path, re.split(r"^#+ |<!--", block, flags=re.M)[0]
+    """(cited file, text) of each README block between ``<!-- figures: PATH -->`` and
+    ``<!-- /figures -->`` (code blocks left out: they hold commands, not figures)."""
+    text = re.sub(r"```.*?```", "", (ROOT / "README.md").read_text(), flags=re.S)
+    return re.findall(r"<!-- figures: (\S+) -->(.*?)<!-- /figures -->", text, flags=re.S)
 
 
 def test_readme_figures_come_from_the_generated_files():
