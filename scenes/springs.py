@@ -19,9 +19,6 @@ FREE, PINNED, DRAGGED = 0, 1, 2
 #: While the integrator is unstable at the network's z the scene runs this much slower than real
 #: time, so the growth the course wants to show can be watched before the divergence check ends it.
 UNSTABLE_TIME_SCALE = 0.05
-#: Power iterations for the network's highest mode (a fixed count keeps the start-up short; the
-#: estimate approaches the eigenvalue from below, 0.5 % low at the default 1,000 particles).
-MODE_ITERATIONS = 150
 
 
 class Springs(Scene):
@@ -88,7 +85,7 @@ class Springs(Scene):
         self.painter = Painter(rows * cols, palette=[(0.75, 0.85, 1.0), (1.0, 0.85, 0.2), (0.3, 1.0, 0.45)],
                                kinds=self.kinds, lines=pairs)
         # largest stiffness eigenvalue for k = 1, m = 1: omega_max^2 = k * lambda_unit / m
-        self.lambda_unit = highest_frequency(self.x0, pairs, tolerance=0.0, max_iterations=MODE_ITERATIONS) ** 2
+        self.lambda_unit = highest_frequency(self.x0, pairs) ** 2
         self.stiffness, self.pin_stiffness = self.default_stiffness, self.default_pin_stiffness
         self.drag_stiffness = self.default_drag_stiffness
         self.dragged = -1
