@@ -12,8 +12,9 @@ An integrator is one class in one file. It declares
   (:class:`~taichi_quantum.integrators.stages.Stages`), ending with ``v *= damp``.
 
 The base class turns the body into kernels: in a serial world one kernel runs any number of ticks
-in an in-kernel loop (one launch for a whole ``run``); otherwise each launch runs ``UNROLL`` ticks'
-stages as consecutive top-level parallel loops. The same compiled body runs whether a tick comes
+in an in-kernel loop (one launch for a whole ``run``); otherwise each launch runs one tick, its stages
+consecutive top-level parallel loops (a tick loop inside a kernel would run them serially). The same
+compiled body runs whether a tick comes
 alone or in a batch, so ``run(k)`` and ``k`` calls of ``tick`` give the same bits. Integrators that
 keep a cache (Verlet's acceleration, leapfrog's velocity lead) own it: the world only tells them
 when the forces or the state change (``invalidate``).
@@ -24,9 +25,6 @@ from dataclasses import dataclass
 import taichi as ti
 
 from .stages import Stages
-
-#: Ticks one launch of a parallel world's tick kernel holds.
-UNROLL = 1
 
 
 @dataclass(frozen=True)
@@ -93,9 +91,8 @@ class Integrator:
             self.body(st, n, dt, damp)
 
     @ti.kernel
-    def _run_unrolled(self, st: ti.template(), n: ti.i32, dt: float, damp: float, ticks: ti.template()):
-        for _ in ti.static(range(ticks)):
-            self.body(st, n, dt, damp)
+    def _run_parallel(self, st: ti.template(), n: ti.i32, dt: float, damp: float):
+        self.body(st, n, dt, damp)
 
     def prepare(self, st: Stages, ctx: StepContext) -> None:
         """Called before a batch of ticks (fill a cache, put a velocity lead in)."""
@@ -106,10 +103,8 @@ class Integrator:
         if st.serial:
             self._run_serial(st, ctx.n, ctx.dt, ctx.damp, ticks)
         else:
-            for _ in range(ticks // UNROLL):
-                self._run_unrolled(st, ctx.n, ctx.dt, ctx.damp, UNROLL)
-            for _ in range(ticks % UNROLL):
-                self._run_unrolled(st, ctx.n, ctx.dt, ctx.damp, 1)
+            for _ in range(ticks):
+                self._run_parallel(st, ctx.n, ctx.dt, ctx.damp)
         return None
 
     def invalidate(self, st: Stages | None, n: int) -> None:
