@@ -304,7 +304,9 @@ class World:
         """Called before anything that changes the forces or the state outside a tick: the
         integrator drops its caches (leapfrog synchronises its leading velocity with x first)."""
         self._check_alive()
-        self._integrator.invalidate(self._stages, self.count)
+        # self.stages, not self._stages: a loaded leapfrog world holds a velocity lead to take out
+        # before its stages were ever built (its first tick)
+        self._integrator.invalidate(self.stages, self.count)
 
     # -- particles ---------------------------------------------------------------------------------
     def add_particles(self, positions, velocities=None, masses=1.0, charges=0.0) -> np.ndarray:

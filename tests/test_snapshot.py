@@ -79,6 +79,63 @@ def test_leapfrog_phase_and_cache_are_saved(make_world, loaded, tmp_path):
         assert copy_rows[row].tobytes() == rows[row].tobytes()
 
 
+def small(make_world, integrator: str):
+    """Three particles under a fixed charge and drag, gravity on: few kernels to compile."""
+    world = make_world(capacity=4, integrator=integrator, delta=1 / 100)
+    ids = world.add_particles(np.array([[0.0, 1.0], [1.0, 0.5], [-0.5, -1.0]]),
+                              np.array([[0.3, 0.0], [0.0, -0.2], [0.1, 0.1]]), masses=[1.0, 2.0, 0.5])
+    world.add(tq.FixedMagnetism(ids, position=(0.0, 0.0), charge=1.0, k=0.5, eps=1e-2))
+    world.add(tq.Drag(ids[:2], k1=0.1, k2=0.05))
+    return world
+
+
+@pytest.mark.parametrize("integrator", tq.INTEGRATORS)
+def test_parameter_set_before_the_loaded_worlds_first_tick(make_world, loaded, tmp_path, integrator):
+    """Issue 17: a loaded world that had ticked (leapfrog: a velocity lead, no stages built yet)
+    takes a generator parameter before its first tick, and continues bitwise like the original
+    given the same change (the lead is taken out with the saved acceleration)."""
+    world = small(make_world, integrator)
+    world.run(7)
+    world.save(tmp_path / "s.npz")
+    copy = loaded(tmp_path / "s.npz")
+    for w in (world, copy):
+        w.generators[0].charge = -0.5  # the first call on the loaded world
+    assert copy.to_checkpoint()[0]["lead"] == world.to_checkpoint()[0]["lead"] == 0.0
+    assert state_bytes(copy) == state_bytes(world)
+    for w in (world, copy):
+        w.run(5)
+    assert state_bytes(copy) == state_bytes(world)
+    assert copy.energy() == world.energy()
+
+
+FIRST_CALLS = {
+    "charge": lambda w: setattr(w.generators[0], "charge", 2.0),
+    "position": lambda w: setattr(w.generators[0], "position", (0.5, 0.5)),
+    "drag": lambda w: setattr(w.generators[1], "k1", 0.3),
+    "gravity": lambda w: setattr(w, "gravity", (0.0, -1.0)),
+    "gravity_enabled": lambda w: setattr(w, "gravity_enabled", False),
+    "integrator": lambda w: setattr(w, "integrator", "rk4"),
+    "add_particles": lambda w: w.add_particles(np.array([[2.0, 2.0]])),
+    "respawn": lambda w: w.respawn([1], np.array([[0.0, 2.0]])),
+    "add": lambda w: w.add(tq.Drag([0], k1=0.2)),
+}
+
+
+@pytest.mark.parametrize("call", FIRST_CALLS)
+def test_every_change_before_a_loaded_leapfrog_worlds_first_tick(make_world, loaded, tmp_path, call):
+    """Each call that changes the forces or the state, first on a loaded leapfrog world (which
+    holds a velocity lead): no error, and the same synchronised velocities as on the original."""
+    world = small(make_world, "leapfrog")
+    world.run(3)
+    world.save(tmp_path / "s.npz")
+    copy = loaded(tmp_path / "s.npz")
+    assert copy.to_checkpoint()[0]["lead"] == 0.005
+    for w in (world, copy):
+        FIRST_CALLS[call](w)
+    assert copy.to_checkpoint()[0]["lead"] == 0.0
+    assert state_bytes(copy) == state_bytes(world)
+
+
 def test_settings_and_generators_round_trip(make_world, loaded, tmp_path):
     world = build(make_world, "rk4", dim=3)
     world.gravity_enabled = False
