@@ -24,7 +24,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 import zipfile
 from fractions import Fraction
 
@@ -53,8 +52,13 @@ def save_checkpoint(path, settings: dict, particles: dict, generators: list) -> 
     """Write a world's checkpoint (``World.to_checkpoint``'s parts) to ``path`` (an ``.npz`` file,
     written exactly under that name).
 
-    The file is written to a temporary name in the same folder and renamed at the end, so an
-    interrupted save never leaves a half-written snapshot under ``path``.
+    Atomic: the file is written to ``temporary_path(path)`` (a hidden name after the target, in
+    the same folder), flushed to the disk (``fsync``) and renamed over ``path``, so a save killed at
+    any point leaves under ``path`` either the previous file or the complete new one, never a
+    half-written one. A temporary left by a killed save is replaced by the next save to the same
+    path (so two processes must not save to one path at the same time). A failed write (disk full,
+    I/O error) raises ``OSError`` naming ``path``, removes the temporary and leaves the previous
+    file as it was.
     """
     path = _check_path(path)
     arrays = dict(particles)
@@ -69,15 +73,51 @@ def save_checkpoint(path, settings: dict, particles: dict, generators: list) -> 
                 time=_fraction_text(settings["time"]), tick_time=_fraction_text(settings["tick_time"]),
                 generators=kinds)
     arrays["meta"] = np.array(json.dumps(meta))
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".snapshot-", suffix=".npz", dir=folder)
+    tmp = temporary_path(path)
     try:
-        with os.fdopen(fd, "wb") as f:
+        _remove(tmp)  # a stale one, left by a save that was killed
+        with open(tmp, "xb") as f:
             np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())  # the data is on the disk before the name points at it
         os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
+    except BaseException as err:
+        try:
+            _remove(tmp)
+        except OSError:
+            pass  # the error that matters is the save's own
+        if isinstance(err, OSError):
+            raise OSError(err.errno, f"could not save the snapshot {path} ({err.strerror or err}); "
+                                     f"a previous file at that path is unchanged") from err
         raise
+    _sync_folder(os.path.dirname(os.path.abspath(path)))
+
+
+def temporary_path(path) -> str:
+    """Where ``save_checkpoint`` writes before renaming: ``.<name>.partial`` beside ``path``."""
+    folder, name = os.path.split(os.fspath(path))
+    return os.path.join(folder, f".{name}.partial")
+
+
+def _remove(path: str) -> None:
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+
+
+def _sync_folder(folder: str) -> None:
+    """Make the rename itself durable (POSIX: fsync the folder; not possible on every system)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 class _Reader:
