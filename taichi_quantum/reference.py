@@ -209,11 +209,12 @@ def _forest_ruth(ref, x, v, dt):
     """Drift theta/2, kick theta, drift (1-theta)/2, kick 1-2 theta, drift (1-theta)/2, kick theta,
     drift theta/2. A kick of c dt uses the acceleration at the midpoint velocity vm of the kick,
     started at v + c dt/2 a_last (a_last kept across ticks) and, when a generator depends on the
-    velocity, refined twice by vm = v + c dt/2 A(x, vm) (the symmetric kick)."""
+    velocity, refined twice by vm = v + c dt/2 A(x, vm) (the symmetric kick). Whether a generator
+    depends on the velocity is its own ``velocity_dependent`` flag, the one the engine reads."""
     if ref._a is None:
         ref._a = ref.accel(x, v)
     a = ref._a
-    refine = 2 if any(isinstance(gen, Drag) for gen in ref.generators) else 0
+    refine = 2 if any(gen.velocity_dependent for gen in ref.generators) else 0
     for drift, kick in ((_THETA / 2, _THETA), ((1 - _THETA) / 2, 1 - 2 * _THETA), ((1 - _THETA) / 2, _THETA)):
         x = x + drift * dt * v
         vm = v + kick / 2 * dt * a

@@ -76,3 +76,62 @@ def test_single_generator_forces_match_reference(make_world, rng):
         force = (world.velocities() - v) / dt * 2.0
         expected = ref.accel(x, v) * 2.0
         assert np.abs(force - expected).max() < 1e-9, type(gen).__name__
+
+
+class _Wind:
+    """A velocity-dependent force that is not a Drag (linear drag relative to a wind,
+    F = -k (v - wind)): the oracle must learn that it reads the velocity from the generator's
+    ``velocity_dependent`` flag, as the engine does, not from its class."""
+
+    velocity_dependent = True
+
+    def __init__(self, ids, k, wind):
+        self.ids, self.k, self.wind = np.asarray(ids), np.full(len(ids), float(k)), np.asarray(wind, float)
+
+
+def _wind_force(gen, x, v, q, out):
+    out[gen.ids] = -gen.k[:, None] * (v[gen.ids] - gen.wind)
+
+
+@pytest.fixture
+def wind_reference(monkeypatch):
+    """A 1-particle forest_ruth reference under ``_Wind`` and gravity (the law registered for this test only)."""
+    monkeypatch.setitem(reference.GENERATORS, _Wind, (_wind_force, None))
+
+    def make(gen, x0, v0, m, g):
+        return Reference(np.array([x0], float), np.array([v0], float), np.array([1 / m]), np.zeros(1), [gen],
+                         np.asarray(g, float), "forest_ruth")
+
+    return make
+
+
+def test_forest_ruth_reference_reads_velocity_dependent_not_the_class(wind_reference):
+    """With no wind the force is linear drag to the bit, so the oracle's forest_ruth must give the
+    bits it gives under tq.Drag (it iterates its kicks for every velocity-dependent generator)."""
+    m, k, g, x0, v0 = 0.7, 0.9, (0.0, -9.81), (0.5, 1.0), (2.0, 4.0)
+    wind = wind_reference(_Wind([0], k, (0.0, 0.0)), x0, v0, m, g)
+    drag = wind_reference(tq.Drag([0], k1=k), x0, v0, m, g)
+    for _ in range(10):
+        wind.tick(0.05)
+        drag.tick(0.05)
+    assert np.array_equal(wind.x, drag.x) and np.array_equal(wind.v, drag.v)
+
+
+def test_forest_ruth_reference_is_fourth_order_under_a_new_velocity_dependent_force(wind_reference):
+    """docs/theory.md#forest-ruth: without the symmetric kicks a velocity-dependent force leaves
+    forest_ruth second order; with them it is fourth order (exact solution: exponential approach
+    to the terminal velocity wind + m g / k)."""
+    m, k, x0, v0 = 0.7, 0.9, np.array([0.5, 1.0]), np.array([2.0, 4.0])
+    g, w, t_end = np.array([0.0, -9.81]), np.array([1.5, -0.5]), 1.0
+    v_inf = w + m * g / k
+    decay = np.exp(-k * t_end / m)
+    exact_x = x0 + v_inf * t_end + (v0 - v_inf) * m / k * (1 - decay)
+    exact_v = v_inf + (v0 - v_inf) * decay
+    errors = []
+    for n in (10, 20, 40):
+        ref = wind_reference(_Wind([0], k, w), x0, v0, m, g)
+        for _ in range(n):
+            ref.tick(t_end / n)
+        errors.append(max(np.abs(ref.x[0] - exact_x).max(), np.abs(ref.v[0] - exact_v).max()))
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all(orders > 3.7), orders
