@@ -7,11 +7,11 @@
 Importing this package never initialises Taichi; call :func:`init` first.
 """
 from .errors import ConvergenceWarning, SimulationDiverged, SolverNotConverged
-from .forces import Drag, FixedMagnetism, FixedSpring, ForceGenerator, Magnetism, Spring
+from .forces import GENERATORS, Drag, FixedMagnetism, FixedSpring, ForceGenerator, Magnetism, Spring
 from .integrators import INTEGRATORS, STABILITY_LIMIT, ImplicitSolver, amplification
 from .runtime import init
 from .world import World
 
-__all__ = ["init", "World", "INTEGRATORS", "Drag", "Spring", "FixedSpring", "Magnetism", "FixedMagnetism",
+__all__ = ["init", "World", "INTEGRATORS", "GENERATORS", "Drag", "Spring", "FixedSpring", "Magnetism", "FixedMagnetism",
            "ForceGenerator", "SimulationDiverged", "ImplicitSolver", "SolverNotConverged", "ConvergenceWarning",
            "amplification", "STABILITY_LIMIT"]

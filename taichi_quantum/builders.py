@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from .forces import Drag, FixedMagnetism, FixedSpring, Magnetism, Spring
+from .forces import GENERATORS, FixedSpring
 from .world import World
 
 #: The engine's default tick (s): ``World(delta=...)``'s default, 240 Hz.
@@ -101,20 +101,19 @@ def oscillator_bank(w, integrator: str = "rk4", x0=(1.0, 0.0), **world_kwargs) -
     return world, ids
 
 
-def every_generator_world(n: int = 10, integrator: str = "rk4", seed: int = 3, **world_kwargs) -> World:
-    """``n`` unit masses with every generator registered: drag on all, a chain of springs, the first
-    on a fixed spring, all-pairs magnetism among all, and a fixed charge (charges +1/-1 alternately,
-    damping 0.9). The benchmarks' and tick-cost scripts' "small world"."""
+def every_generator_world(n: int = 10, integrator: str = "rk4", seed: int = 3, dim: int = 2,
+                          **world_kwargs) -> World:
+    """``n`` unit masses in ``dim`` dimensions (charges +1/-1 alternately, damping 0.9) with one of
+    every registered generator (``GENERATORS``, each its class's ``example`` over all particles:
+    drag, a chain of springs, the first on a fixed spring, all-pairs magnetism, a fixed charge at
+    the origin). The benchmarks' and tick-cost scripts' "small world", and the fingerprint's scenario."""
     rng = np.random.default_rng(seed)
-    x = rng.uniform(-1.0, 1.0, (n, 2))
+    x = rng.uniform(-1.0, 1.0, (n, dim))
     q = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
-    kwargs = dict(capacity=n, dim=2, integrator=integrator, damping=0.9)
+    kwargs = dict(capacity=n, dim=dim, integrator=integrator, damping=0.9)
     kwargs.update(world_kwargs)
     world = World(**kwargs)
     ids = world.add_particles(x, masses=1.0, charges=q)
-    world.add(Drag(ids, k1=0.01, k2=0.001))
-    world.add(Spring(np.stack([ids[:-1], ids[1:]], axis=1), stiffness=10.0))
-    world.add(FixedSpring(ids[:1], anchors=x[:1], stiffness=10.0))
-    world.add(Magnetism(ids, k=1e-3, eps=1e-3))
-    world.add(FixedMagnetism(ids, position=(0.0, 0.0), charge=-1.0, k=1e-3, eps=1e-3))
+    for cls in GENERATORS.values():
+        world.add(cls.example(ids, x))
     return world

@@ -1,4 +1,4 @@
-"""Particle state: the fields every tick reads and writes.
+"""Particle state: the arrays every tick reads and writes.
 
 Hot data (touched every tick) is ``x``, ``v``, ``a`` with one row per integrator stage, as in the
 course's RK4 design (``pos[4]``, ``vel[4]``, ``acc[4]``): row 0 is the particle's state, rows 1-3
@@ -6,6 +6,13 @@ are scratch for multi-stage integrators (and row 0 of ``a`` is the acceleration 
 Verlet/leapfrog). Cold data (changed only when particles are added or respawned) is ``inv_mass``
 and ``charge``. Forces are not stored: each particle gathers its total force in registers
 (see ``forces``), so there is no force accumulator to clear and no float atomics.
+
+Every array is a Taichi *ndarray*, passed to the kernels as an argument (inside the world's
+argument pack, see ``integrators.stages``), never a field: a kernel is compiled once per
+structure (precision, dimension, generator kinds ...) and reused by every world of that
+structure, whatever its size. A field would be a new compile-time constant for each world.
+The kernels of this module take the arrays as plain ndarray arguments, so they too are compiled
+once per precision and dimension.
 """
 
 import numpy as np
@@ -13,9 +20,9 @@ import taichi as ti
 
 STAGES = 4
 
-#: Field lengths are rounded up to a multiple of this: Taichi's Vulkan backend misplaces the fields
-#: that follow an odd-length 32-bit field in a tree that also holds 64-bit ones (measured with
-#: lavapipe: the last particle's springs were lost with f64 and an even capacity).
+#: Array lengths are rounded up to a multiple of this (kept from the field layout, where Taichi's
+#: Vulkan backend misplaced fields after an odd-length 32-bit one; with one buffer per ndarray it
+#: only keeps every array non-empty and the lengths of a world's arrays in step).
 SLOT_ALIGN = 8
 
 
@@ -24,104 +31,83 @@ def padded_length(n: int) -> int:
     return max(1, -(-n // SLOT_ALIGN)) * SLOT_ALIGN
 
 
-@ti.data_oriented
-class ParticleState:
-    """Fields of ``capacity`` particles in ``dim`` dimensions, all in one SNode tree.
+def vector_type(dim: int, real):
+    return ti.types.vector(dim, real)
 
-    Fields are ``slots = padded_length(capacity)`` long; the first ``count`` entries are particles.
-    x, v, a: vector fields of shape (STAGES, slots) (position in m, velocity in m/s, acceleration
-    in m/s^2). inv_mass: (capacity,), 1/kg, 0 for a fixed particle. charge: (capacity,).
-    render: (capacity,) f32 positions for drawing. e_kin, e_pot: (capacity,) per-particle energy
-    shares written by the energy kernel. gravity: 0-d, the acceleration
-    applied to every movable particle (zero when gravity is switched off).
+
+class ParticleState:
+    """The ndarrays of ``capacity`` particles in ``dim`` dimensions.
+
+    Arrays are ``slots = padded_length(capacity)`` long; the first ``count`` entries are particles.
+    x, v, a: vectors of shape (STAGES, slots) (position in m, velocity in m/s, acceleration in
+    m/s^2). inv_mass: (slots,), 1/kg, 0 for a fixed particle. charge: (slots,). render: (slots,)
+    f32 positions for drawing. e_kin, e_pot: (slots,) per-particle energy shares written by the
+    energy kernel. gravity: (1,), the acceleration applied to every movable particle (zero when
+    gravity is switched off).
     """
+
+    #: The arrays, in the order the argument pack lists them (see :meth:`members`).
+    NAMES = ("x", "v", "a", "inv_mass", "charge", "e_kin", "e_pot", "gravity", "render")
 
     def __init__(self, capacity: int, dim: int, real):
         self.capacity, self.dim, self.real = capacity, dim, real
         self.np_real = "float64" if real == ti.f64 else "float32"
         self.slots = slots = padded_length(capacity)  # allocated length (>= capacity)
-        fb = ti.FieldsBuilder()
-        self.x = ti.Vector.field(dim, real)
-        self.v = ti.Vector.field(dim, real)
-        self.a = ti.Vector.field(dim, real)
-        fb.dense(ti.ij, (STAGES, slots)).place(self.x)
-        fb.dense(ti.ij, (STAGES, slots)).place(self.v)
-        fb.dense(ti.ij, (STAGES, slots)).place(self.a)
-        self.inv_mass = ti.field(real)
-        self.charge = ti.field(real)
-        self.e_kin = ti.field(real)
-        self.e_pot = ti.field(real)
+        vec = vector_type(dim, real)
+        self.x, self.v, self.a = (ti.ndarray(vec, (STAGES, slots)) for _ in range(3))
         # One array each for the hot per-particle scalars: a tick that reads inv_mass (or the
-        # all-pairs loop that reads charge) moves 4 bytes per particle, not a 16-byte struct.
-        fb.dense(ti.i, slots).place(self.inv_mass)
-        fb.dense(ti.i, slots).place(self.charge)
-        fb.dense(ti.i, slots).place(self.e_kin, self.e_pot)
-        self.render = ti.Vector.field(dim, ti.f32)
-        fb.dense(ti.i, slots).place(self.render)
-        self.gravity = ti.Vector.field(dim, real)  # the effective gravity (zero when switched off)
-        fb.place(self.gravity)
-        self._tree = fb.finalize()
+        # all-pairs loop that reads charge) moves 4 or 8 bytes per particle, not a struct.
+        self.inv_mass, self.charge, self.e_kin, self.e_pot = (ti.ndarray(real, slots) for _ in range(4))
+        self.gravity = ti.ndarray(vec, 1)  # the effective gravity (zero when switched off)
+        self.render = ti.ndarray(vector_type(dim, ti.f32), slots)
+        # (Taichi allocates ndarrays zero-filled)
+        self._render_field = None
+
+    @staticmethod
+    def member_types(dim: int, real) -> dict:
+        """The argument-pack annotation of each array (``NAMES``)."""
+        vec = vector_type(dim, real)
+        types = dict(x=ti.types.ndarray(vec, 2), v=ti.types.ndarray(vec, 2), a=ti.types.ndarray(vec, 2))
+        for name in ("inv_mass", "charge", "e_kin", "e_pot"):
+            types[name] = ti.types.ndarray(real, 1)
+        types["gravity"] = ti.types.ndarray(vec, 1)
+        types["render"] = ti.types.ndarray(vector_type(dim, ti.f32), 1)
+        return types
+
+    def members(self) -> dict:
+        """The arrays by name, for the world's argument pack."""
+        return {name: getattr(self, name) for name in self.NAMES}
 
     def destroy(self) -> None:
-        """Free the fields (Taichi can hold only a few hundred SNode trees per process)."""
-        if self._tree is not None:
-            self._tree.destroy()
-            self._tree = None
+        """Drop the arrays (Taichi frees an ndarray's memory when it is no longer referenced)."""
+        for name in self.NAMES:
+            setattr(self, name, None)
+        self._render_field = None
 
-    @ti.kernel
-    def write(self, ids: ti.types.ndarray(), x: ti.types.ndarray(), v: ti.types.ndarray(),
-              inv_mass: ti.types.ndarray(), charge: ti.types.ndarray()):
-        """Set particles ``ids[t]`` to the given state (row 0) and clear their acceleration."""
-        for t in range(ids.shape[0]):
-            i = ids[t]
-            for d in ti.static(range(self.dim)):
-                self.x[0, i][d] = x[t, d]
-                self.v[0, i][d] = v[t, d]
-            self.a[0, i] = ti.Vector.zero(self.real, self.dim)
-            self.inv_mass[i] = inv_mass[t]
-            self.charge[i] = charge[t]
-            self.render[i] = ti.cast(self.x[0, i], ti.f32)
+    def write_gravity(self, g) -> None:
+        self.gravity.from_numpy(np.asarray(g, dtype=self.np_real).reshape(1, self.dim))
 
-    @ti.kernel
-    def read(self, n: ti.i32, row: ti.template(), out: ti.types.ndarray()):
-        """Copy row 0 of ``row`` (one of x, v, a) for the first n particles into ``out`` (n, dim)."""
-        for i in range(n):
-            for d in ti.static(range(self.dim)):
-                out[i, d] = row[0, i][d]
-
-    @ti.kernel
-    def first_above_kinetic(self, n: ti.i32, bound: float, serial: ti.template()) -> ti.i32:
-        """Lowest index of a movable particle whose kinetic energy ``|v|^2 / (2 w)`` exceeds
-        ``bound``, n if none (an integer ``atomic_min``: the same answer on every thread count)."""
-        first = n
-        ti.loop_config(serialize=serial)
-        for i in range(n):
-            w = self.inv_mass[i]
-            if w > 0 and 0.5 * self.v[0, i].dot(self.v[0, i]) > bound * w:
-                ti.atomic_min(first, i)
-        return first
-
-    @ti.kernel
-    def read_render(self, n: ti.i32, out: ti.types.ndarray()):
-        for i in range(n):
-            for d in ti.static(range(self.dim)):
-                out[i, d] = self.render[i][d]
-
-    @ti.kernel
-    def interpolate(self, n: ti.i32, remaining: ti.f64, serial: ti.template()):
-        """Render positions ``x + remaining * v`` (the course's ``interpolate``); ``serial``: on the
-        launching thread (``Stages.serial``: a small world's frame pays no thread-pool wake-up)."""
-        ti.loop_config(serialize=serial)
-        for i in range(n):
-            self.render[i] = ti.cast(self.x[0, i] + ti.cast(remaining, self.real) * self.v[0, i], ti.f32)
+    def write(self, ids: np.ndarray, x, v, inv_mass, charge) -> None:
+        """Set particles ``ids`` to the given state (row 0) and clear their acceleration."""
+        _write(ids, x, v, inv_mass, charge, self.x, self.v, self.a, self.inv_mass, self.charge, self.render)
 
     def read_rows(self, n: int, row, exact: bool = False) -> np.ndarray:
         """Row 0 of ``row`` (x, v or a) for the first n particles: float64, or the world's own
         precision with ``exact``."""
         out = np.empty((n, self.dim), dtype=self.np_real)
         if n:
-            self.read(n, row, out)
+            _read_row0(n, row, out)
         return out if exact else out.astype(np.float64)
+
+    def first_above_kinetic(self, n: int, bound: float, serial: bool) -> int:
+        """Lowest index of a movable particle whose kinetic energy ``|v|^2 / (2 w)`` exceeds
+        ``bound``, n if none (an integer ``atomic_min``: the same answer on every thread count)."""
+        return _first_above_kinetic(n, bound, self.v, self.inv_mass, serial)
+
+    def interpolate(self, n: int, remaining: float, serial: bool) -> None:
+        """Render positions ``x + remaining * v`` (the course's ``interpolate``); ``serial``: on the
+        launching thread (``Stages.serial``: a small world's frame pays no thread-pool wake-up)."""
+        _interpolate(n, remaining, self.x, self.v, self.render, serial)
 
     def energy_shares(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """The per-particle kinetic and potential energies the last energy kernel wrote (n,)."""
@@ -129,23 +115,78 @@ class ParticleState:
 
     def read_render_rows(self, n: int) -> np.ndarray:
         """The render positions (n, dim), float32."""
-        out = np.empty((n, self.dim), dtype=np.float32)
+        return self.render.to_numpy()[:n].copy()
+
+    def render_field(self, n: int):
+        """A Taichi vector field holding the render positions, for GGUI (which draws fields only):
+        allocated on first use, refreshed from the render array on every call (first ``n``)."""
+        if self._render_field is None:
+            self._render_field = ti.Vector.field(self.dim, ti.f32, self.slots)
         if n:
-            self.read_render(n, out)
-        return out
+            _copy_to_field(n, self.render, self._render_field)
+        return self._render_field
 
     def load_rows(self, x, v, a, render, inv_mass, charge) -> None:
-        """Replace whole fields: row 0 and the per-particle data of the first ``len(x)`` particles,
+        """Replace whole arrays: row 0 and the per-particle data of the first ``len(x)`` particles,
         zero elsewhere (``from_numpy`` copies the bits; no kernel converts anything)."""
         n = len(x)
-        for field, rows in ((self.x, x), (self.v, v), (self.a, a)):
-            full = np.zeros(field.shape + (self.dim,), dtype=self.np_real)
+        for arr, rows in ((self.x, x), (self.v, v), (self.a, a)):
+            full = np.zeros((STAGES, self.slots, self.dim), dtype=self.np_real)
             full[0, :n] = rows
-            field.from_numpy(full)
-        full = np.zeros(self.render.shape + (self.dim,), dtype=np.float32)
+            arr.from_numpy(full)
+        full = np.zeros((self.slots, self.dim), dtype=np.float32)
         full[:n] = render
         self.render.from_numpy(full)
-        for field, values in ((self.inv_mass, inv_mass), (self.charge, charge)):
-            full = np.zeros(field.shape, dtype=self.np_real)
+        for arr, values in ((self.inv_mass, inv_mass), (self.charge, charge)):
+            full = np.zeros(self.slots, dtype=self.np_real)
             full[:n] = values
-            field.from_numpy(full)
+            arr.from_numpy(full)
+
+
+# -- kernels over the state's arrays (compiled once per precision and dimension) --------------------
+@ti.kernel
+def _write(ids: ti.types.ndarray(), x: ti.types.ndarray(), v: ti.types.ndarray(), inv_mass: ti.types.ndarray(),
+           charge: ti.types.ndarray(), xs: ti.types.ndarray(), vs: ti.types.ndarray(), accs: ti.types.ndarray(),
+           inv_masses: ti.types.ndarray(), charges: ti.types.ndarray(), render: ti.types.ndarray()):
+    for t in range(ids.shape[0]):
+        i = ids[t]
+        for d in ti.static(range(xs.element_shape()[0])):
+            xs[0, i][d] = x[t, d]
+            vs[0, i][d] = v[t, d]
+            accs[0, i][d] = 0.0
+            render[i][d] = ti.cast(x[t, d], ti.f32)
+        inv_masses[i] = inv_mass[t]
+        charges[i] = charge[t]
+
+
+@ti.kernel
+def _read_row0(n: ti.i32, row: ti.types.ndarray(), out: ti.types.ndarray()):
+    for i in range(n):
+        for d in ti.static(range(row.element_shape()[0])):
+            out[i, d] = row[0, i][d]
+
+
+@ti.kernel
+def _first_above_kinetic(n: ti.i32, bound: float, v: ti.types.ndarray(), inv_mass: ti.types.ndarray(),
+                         serial: ti.template()) -> ti.i32:
+    first = n
+    ti.loop_config(serialize=serial)
+    for i in range(n):
+        w = inv_mass[i]
+        if w > 0 and 0.5 * v[0, i].dot(v[0, i]) > bound * w:
+            ti.atomic_min(first, i)
+    return first
+
+
+@ti.kernel
+def _interpolate(n: ti.i32, remaining: float, x: ti.types.ndarray(), v: ti.types.ndarray(),
+                 render: ti.types.ndarray(), serial: ti.template()):
+    ti.loop_config(serialize=serial)
+    for i in range(n):
+        render[i] = ti.cast(x[0, i] + remaining * v[0, i], ti.f32)
+
+
+@ti.kernel
+def _copy_to_field(n: ti.i32, render: ti.types.ndarray(), field: ti.template()):
+    for i in range(n):
+        field[i] = render[i]

@@ -22,6 +22,7 @@ import numpy as np
 
 from . import _checks
 from .clock import FixedStepClock
+from .control import Control
 from .diagnostics import DivergenceMonitor, likely_cause
 from .errors import SimulationDiverged
 from .forces import Binding, ForceGenerator
@@ -36,8 +37,8 @@ def _default_gravity(dim: int) -> tuple:
     return (0.0, -9.81) + (0.0,) * (dim - 2)
 
 
-class World:
-    """A fixed-capacity particle world.
+class World(Control):
+    """A fixed-capacity particle world (its run-time settings: :class:`~taichi_quantum.control.Control`).
 
     capacity: most particles it can hold (fields are allocated once). dim: 2 or 3.
     integrator: one of ``INTEGRATORS``. gravity: acceleration vector (m/s^2), default -9.81 along y;
@@ -82,10 +83,6 @@ class World:
         self._monitor = DivergenceMonitor(check_every)
         self._solver = ImplicitSolver()  # implicit_euler's settings and fields: kept across switches
         self._write_gravity()
-
-    @staticmethod
-    def _check_delta(delta):
-        return None if delta is None else _checks.step(delta, "delta")
 
     def _check_alive(self) -> None:
         if self._closed:
@@ -224,81 +221,6 @@ class World:
         and the last implicit tick's ``iterations``/``residual``/``converged``; it belongs to the world,
         so its settings survive integrator switches."""
         return self._solver
-
-    # -- run-time parameters (none of them recompiles a kernel) ------------------------------------
-    @property
-    def integrator(self) -> str:
-        return self._integrator.name
-
-    @integrator.setter
-    def integrator(self, name: str) -> None:
-        self._check_alive()
-        _checks.choice(name, "integrator", INTEGRATORS)
-        if name != self._integrator.name:
-            self._before_change()  # leapfrog's velocity is synchronised with x before switching
-            self._integrator = REGISTRY[name]()
-
-    @property
-    def gravity(self) -> np.ndarray:
-        return self._gravity.copy()
-
-    @gravity.setter
-    def gravity(self, value) -> None:
-        self._check_alive()
-        g = _checks.vector(value, "gravity", self.dim)
-        self._before_change()
-        self._gravity = g
-        self._write_gravity()
-
-    @property
-    def gravity_enabled(self) -> bool:
-        return self._gravity_enabled
-
-    @gravity_enabled.setter
-    def gravity_enabled(self, value: bool) -> None:
-        self._check_alive()
-        value = _checks.boolean(value, "gravity_enabled")
-        self._before_change()
-        self._gravity_enabled = value
-        self._write_gravity()
-
-    @property
-    def damping(self) -> float:
-        """Fraction of velocity kept after one second (1 = no damping, 0 = stop at once)."""
-        return self._damping
-
-    @damping.setter
-    def damping(self, value: float) -> None:
-        self._check_alive()
-        self._damping = _checks.scalar(value, "damping", 0.0, 1.0)
-
-    @property
-    def delta(self) -> float | None:
-        return self._clock.delta
-
-    @delta.setter
-    def delta(self, value) -> None:
-        self._check_alive()
-        self._clock.delta = self._check_delta(value)
-
-    @property
-    def max_ticks_per_frame(self) -> int:
-        return self._clock.max_ticks_per_frame
-
-    @max_ticks_per_frame.setter
-    def max_ticks_per_frame(self, value: int) -> None:
-        self._clock.max_ticks_per_frame = _checks.count(value, "max_ticks_per_frame", 1)
-
-    @property
-    def check_every(self) -> int:
-        return self._monitor.check_every
-
-    @check_every.setter
-    def check_every(self, value: int) -> None:
-        self._monitor.check_every = _checks.count(value, "check_every", 0)
-
-    def _write_gravity(self) -> None:
-        self._state.gravity[None] = self._gravity.tolist() if self._gravity_enabled else [0.0] * self.dim
 
     def _before_change(self) -> None:
         """Called before anything that changes the forces or the state outside a tick: the
@@ -444,31 +366,6 @@ class World:
         if first < n:
             raise SimulationDiverged(self.ticks, self.tick_time, int(first), self._likely_cause())
 
-    @property
-    def energy_growth_limit(self) -> float:
-        """How far the energy may grow before :meth:`check_energy` calls it a blow-up: a particle's
-        kinetic energy above ``energy_growth_limit * energy_reference`` raises. A real number > 1, or
-        ``math.inf`` to switch the energy criterion off (default ``DEFAULT_ENERGY_GROWTH_LIMIT``)."""
-        return self._monitor.energy_growth_limit
-
-    @energy_growth_limit.setter
-    def energy_growth_limit(self, value: float) -> None:
-        self._monitor.energy_growth_limit = value
-
-    @property
-    def energy_reference(self) -> float | None:
-        """The energy scale (J) the growth limit is relative to: ``sum_i (K_i + |U_i|)`` over the
-        particles (kinetic energy and each particle's share of the potential energy, as in
-        :meth:`energy`), taken at the start of the first tick after particles or generators were
-        added or :meth:`reset_energy_reference` was called (``respawn`` keeps it); ``None`` until then
-        (or while it is zero)."""
-        return self._monitor.energy_reference
-
-    def reset_energy_reference(self) -> None:
-        """Take the energy reference again at the start of the next tick (e.g. after a scene's reset
-        or after putting much energy in on purpose)."""
-        self._monitor.forget_reference()
-
     def check_energy(self) -> None:
         """Raise :class:`SimulationDiverged` if a particle's kinetic energy ``m |v|^2 / 2`` exceeds
         ``energy_growth_limit * energy_reference`` (see :mod:`taichi_quantum.diagnostics`).
@@ -526,8 +423,10 @@ class World:
 
     @property
     def render_field(self):
-        """The f32 Taichi vector field of render positions (capacity long; first ``count`` valid)."""
-        return self._state.render
+        """A f32 Taichi vector field of the render positions, for drawing with GGUI (which draws
+        fields only): refreshed from the world's render array on each access (first ``count`` valid)."""
+        self._check_alive()
+        return self._state.render_field(self.count)
 
     def energy(self) -> dict:
         """Energies (J): ``kinetic``, ``potential`` (springs, softened magnetism, gravity when

@@ -215,19 +215,22 @@ def test_bad_solver_settings_rejected(make_world, name, value, error):
 
 # -- compressed springs ---------------------------------------------------------------------------
 def _jacobian_probe(world, gen):
-    """A kernel computing (dF/dx) dx through the generator's jacobian_apply for every particle."""
+    """A kernel computing (dF/dx) dx through the generator's jacobian_apply for every particle (the
+    code twin the world's kernels are compiled from, over the world's argument pack)."""
     dim, real = world.dim, RUNTIME.real
-    dx = ti.Vector.field(dim, real, shape=world.capacity)
-    out = ti.Vector.field(dim, real, shape=world.capacity)
+    stages = world.stages
+    twin = stages.code.generators[world.generators.index(gen)]
+    vec = ti.types.vector(dim, real)
+    dx, out = ti.ndarray(vec, world.capacity), ti.ndarray(vec, world.capacity)
 
     @ti.kernel
-    def probe(n: ti.i32):
+    def probe(d: stages.code.pack_type, n: ti.i32, dx: ti.types.ndarray(vec, 1), out: ti.types.ndarray(vec, 1)):
         for i in range(n):
-            out[i] = gen.jacobian_apply(i, dx, 0)
+            out[i] = twin.jacobian_apply(d, i, dx, 0)
 
     def apply(direction):
         dx.from_numpy(direction)
-        probe(world.count)
+        probe(stages.data, world.count, dx, out)
         return out.to_numpy()
     return apply
 

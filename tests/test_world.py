@@ -101,7 +101,8 @@ def test_run_time_parameters_do_not_recompile(make_world):
     pointer = world.add(tq.FixedMagnetism(ids, position=(0.5, 0.5), charge=1.0))
     drag = world.add(tq.Drag(ids, k1=0.1, k2=0.0))
     world.tick(1e-3)
-    stages, tick_kernel = world.stages, world._integrator._run_serial
+    stages = world.stages
+    tick_kernel = type(world._integrator).tick_kernels(stages.code).run_serial
     before = world.positions()
     spring.stiffness = 1000.0
     anchor.anchors = [[0.3, 0.2]]

@@ -79,6 +79,7 @@ def targets(results) -> list:
         rows.append(("small, RK4: <= 150 µs per tick", f"{sm.value:.1f} µs", sm.value <= 150))
     rows += overhead_targets(results)
     rows += peer_targets(results)
+    rows += compile_targets(results)
     for name in SCENES:
         s = find(results, f"scene:{name}", "scene", kind="target")
         if s:
@@ -207,6 +208,28 @@ def markdown(results) -> str:
         lines.append(f"| {r.workload} | {r.impl} | {r.integrator} | {r.size} | {fmt(r.value)} | "
                      f"{fmt(r.low)}-{fmt(r.high)} | {r.unit} | {comp} | {notes(r)} |")
     return "\n".join(lines) + "\n"
+
+
+def compile_targets(results) -> list:
+    """Issue 19's targets from the ``compile`` rows (see ``bench.compile``)."""
+    def row(size):
+        return next((r.value for r in results if r.workload == "compile" and r.size == size), None)
+
+    rows = []
+    first, second = row("cold cache, first world"), row("cold cache, second world")
+    if first is not None and second is not None:
+        rows.append(("compile (issue 19): a second world of the same structure: <= 0.15 s and <= 5% of the first",
+                     f"{second:.3f} s, {100 * second / first:.1f}% of {first:.2f} s",
+                     second <= 0.15 and second <= 0.05 * first))
+    switch = row("cold cache, switch back")
+    if switch is not None:
+        rows.append(("compile (issue 19): switching to an integrator used before: <= 0.15 s", f"{switch:.3f} s",
+                     switch <= 0.15))
+    warm = row("warm cache, first world")
+    if warm is not None:
+        rows.append(("compile (issue 19): a new process's first world, first run(10): <= 1 s", f"{warm:.2f} s",
+                     warm <= 1.0))
+    return rows
 
 
 def targets_markdown(rows) -> str:

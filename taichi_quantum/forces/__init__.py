@@ -1,6 +1,10 @@
 """Force generators, one family per module: drag, springs (particle-particle and fixed-point) and
-magnetism (pairwise and to a fixed charge). ``GENERATORS`` maps each class name to its class (the
-snapshot finds a generator's class there)."""
+magnetism (pairwise and to a fixed charge).
+
+``GENERATORS`` (``tq.GENERATORS``) is the registry: each class name to its class, in the order of
+the every-generator world. The snapshot finds a generator's class there, and the tests, the
+every-generator world and the fingerprint enumerate it (with each class's ``example`` and
+``parameters``): adding a generator is one module and one entry here (docs/architecture.md)."""
 from .base import Binding, ForceGenerator, Parameter
 from .drag import Drag
 from .magnetism import FixedMagnetism, Magnetism

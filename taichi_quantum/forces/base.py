@@ -1,42 +1,54 @@
-"""What every force generator shares: declared parameters, the binding to a world, its fields.
+"""What every force generator shares: declared parameters, the binding to a world, its arrays.
 
 A generator is made from NumPy data (``Drag(ids, k1, k2)`` ...), checked at once, and bound to a
 world by ``World.add``, which checks the ids against the world and allocates the generator's
-registry in its own Taichi fields (one SNode tree). Each generator provides ``ti.func``s that the
-integrators' stage kernels call:
+registry in its own Taichi ndarrays (declared by name with :meth:`ForceGenerator._array`). The
+world passes every array to its kernels in one argument pack, each generator's under the prefix of
+its position (``g0_``, ``g1_`` ...; see ``integrators.stages``), so a kernel is compiled once per
+*structure* (the generator kinds in their order, precision, dimension ...) and reused by every
+world of that structure. Each generator provides ``ti.func``s that the integrators' stage kernels
+call, all taking the pack ``d`` first; a generator reads its own arrays through
+``p = ti.static(self.view(d))`` (``p.offsets[i]``) and the particles' through ``d`` (``d.x[s, j]``):
 
-* ``force(i, xi, vi, s)``: the total force this generator puts on particle ``i`` whose position and
-  velocity (stage row ``s``) are ``xi`` and ``vi``; other particles are read from row ``s``.
+* ``force(d, i, xi, vi, s)``: the total force this generator puts on particle ``i`` whose position
+  and velocity (stage row ``s``) are ``xi`` and ``vi``; other particles are read from row ``s``.
   Forces are *gathered* per particle (springs through a CSR adjacency, magnetism over all members),
   never scattered with float atomics, so sums run in a fixed order and results are bitwise
   reproducible on any thread count.
-* ``prepare(s, serial)`` and ``prepared_force(i, xi, vi, s)`` (coupled generators): ``prepare`` is one
-  parallel loop over the generator's entries that evaluates, once, what several particles share at
-  stage row ``s`` (a spring's force, needed by both its ends); the integrators' stages run it before
-  each loop that gathers forces at row ``s``, and ``prepared_force`` then gathers those results.
-  By default ``prepare`` does nothing and ``prepared_force`` is ``force``. ``force`` itself needs no
-  ``prepare`` (the implicit solver calls it directly). What ``prepare`` stores may depend only on
-  the positions of row ``s``: a stage may gather at another velocity than row ``s``'s (the kicks'
-  extrapolated or iterated velocities), and a fused loop (no coupled generator) never calls it.
-* ``potential(i)``: particle ``i``'s share of the generator's potential energy at row 0 (a pair
+* ``prepare(d, s, serial)`` and ``prepared_force(d, i, xi, vi, s)`` (coupled generators): ``prepare``
+  is one parallel loop over the generator's entries that evaluates, once, what several particles
+  share at stage row ``s`` (a spring's force, needed by both its ends); the integrators' stages run
+  it before each loop that gathers forces at row ``s``, and ``prepared_force`` then gathers those
+  results. By default ``prepare`` does nothing and ``prepared_force`` is ``force``. ``force`` itself
+  needs no ``prepare`` (the implicit solver calls it directly). What ``prepare`` stores may depend
+  only on the positions of row ``s``: a stage may gather at another velocity than row ``s``'s (the
+  kicks' extrapolated or iterated velocities), and a fused loop (no coupled generator) never calls it.
+* ``potential(d, i)``: particle ``i``'s share of the generator's potential energy at row 0 (a pair
   energy is split half to each end).
-* springs only: ``jacobian_apply(i, dx, s)`` and ``jacobian_diagonal(i, s)``, the (clamped) force
-  Jacobian applied to a displacement field and its diagonal block, gathered the same way; the
+* springs only: ``jacobian_apply(d, i, dx, s)`` and ``jacobian_diagonal(d, i, s)``, the (clamped)
+  force Jacobian applied to a displacement array and its diagonal block, gathered the same way; the
   ``implicit_euler`` integrator uses them matrix-free.
 
+The kernels are compiled from a *code twin* of the first generator of a structure
+(:meth:`ForceGenerator.code_twin`: its class, slot, precision, dimension and ``static_code()``, no
+data), so a ``ti.func`` can read nothing of one world's data at compile time: sizes and parameters
+are array contents, read at run time.
+
 Parameters a user changes at run time are :class:`Parameter` descriptors: declared once, each gives
-the copy-out getter and the check-then-write setter, and lives in a field, so setting it never
+the copy-out getter and the check-then-write setter, and lives in an array, so setting it never
 recompiles a kernel.
 """
 
+from collections import namedtuple
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
 import taichi as ti
 
 from .. import _checks
-from ..state import ParticleState, padded_length
+from ..state import ParticleState, padded_length, vector_type
 
 
 def incidence(owners: np.ndarray, capacity: int) -> tuple[np.ndarray, np.ndarray]:
@@ -51,8 +63,8 @@ def incidence(owners: np.ndarray, capacity: int) -> tuple[np.ndarray, np.ndarray
 
 
 def padded(arr: np.ndarray, dtype) -> np.ndarray:
-    """``arr`` padded with zeros to the field length ``padded_length(len(arr))`` used for every
-    registry field (never empty, and aligned for the Vulkan backend; see ``state.SLOT_ALIGN``)."""
+    """``arr`` padded with zeros to the array length ``padded_length(len(arr))`` used for every
+    registry array (never empty; see ``state.SLOT_ALIGN``)."""
     arr = np.asarray(arr, dtype=dtype)
     out = np.zeros((padded_length(arr.shape[0]),) + arr.shape[1:], dtype=dtype)
     out[:arr.shape[0]] = arr
@@ -111,8 +123,18 @@ class Binding:
     before_change: Callable[[], None]
 
 
+@lru_cache(maxsize=None)
+def _view_type(names: tuple):
+    """The namedtuple a generator's ``view`` returns (a tuple, so ``ti.static`` accepts it)."""
+    return namedtuple("ArrayView", names)
+
+
+#: The kinds of registry arrays: the element type from the world's precision and dimension.
+ARRAY_KINDS = ("real", "int", "vector")
+
+
 class ForceGenerator:
-    """Base of all generators: binding to one world, field allocation, run-time parameter writes."""
+    """Base of all generators: binding to one world, array allocation, run-time parameter writes."""
 
     #: True when the force on a particle reads other particles' positions (springs, magnetism):
     #: such forces need all positions of a stage to be final before anyone moves.
@@ -131,7 +153,9 @@ class ForceGenerator:
 
     def __init__(self):
         self._binding: Binding | None = None
-        self._tree = None
+        self._arrays: dict = {}
+        self._kinds: dict = {}
+        self.slot = ""  #: the prefix of this generator's arrays in the world's argument pack
 
     @property
     def size(self) -> int:
@@ -152,31 +176,79 @@ class ForceGenerator:
         _checks.ids_in_world(self._ids, f"{type(self).__name__} {self.ids_name}", count)
 
     def bind(self, binding: Binding) -> None:
-        """Create and fill this generator's fields (only after ``check_binding`` passed)."""
+        """Create and fill this generator's arrays (only after ``check_binding`` passed)."""
         self._binding = binding
         self._state = state = binding.state
-        self._real = state.real
+        self._real, self._dim = state.real, state.dim
         self._np_real = np.float64 if self._real == ti.f64 else np.float32
-        fb = ti.FieldsBuilder()
-        self._declare(fb, state.slots, state.dim)
-        self._tree = fb.finalize()
+        self._declare(state.slots, state.dim)
         self._upload()
 
     def destroy(self) -> None:
-        """Free the fields (``World.close`` calls this)."""
-        if self._tree is not None:
-            self._tree.destroy()
-            self._tree = None
+        """Drop the arrays (``World.close`` calls this)."""
+        self._arrays = {}
 
-    def _declare(self, fb, capacity: int, dim: int) -> None:
+    def _declare(self, capacity: int, dim: int) -> None:
+        """Allocate the registry arrays with :meth:`_array` (``capacity``: the state's slots)."""
         raise NotImplementedError
 
     def _upload(self) -> None:
         raise NotImplementedError
 
+    def _array(self, name: str, length: int, kind: str = "real") -> None:
+        """Allocate the registry array ``name`` of ``length`` elements (at least one) of ``kind``
+        (``ARRAY_KINDS``: the world's real type, i32, or a vector of ``dim`` reals)."""
+        self._arrays[name] = ti.ndarray(self._element(kind), max(1, length))
+        self._kinds[name] = kind
+
+    def _element(self, kind: str):
+        return {"real": self._real, "int": ti.i32, "vector": vector_type(self._dim, self._real)}[kind]
+
+    def _write(self, name: str, values) -> None:
+        """Copy ``values`` into the array ``name`` (converted to its type; shorter is zero-padded)."""
+        arr = self._arrays[name]
+        kind = self._kinds[name]
+        dtype = np.int32 if kind == "int" else self._np_real
+        full = np.zeros(arr.shape + ((self._dim,) if kind == "vector" else ()), dtype=dtype)
+        values = np.asarray(values, dtype=dtype)
+        full[:len(values)] = values
+        arr.from_numpy(full)
+
+    # -- what the world's kernels see --------------------------------------------------------------
+    def static_code(self) -> dict:
+        """Attributes (beyond class, precision and dimension) that change this generator's compiled
+        code; they are part of the world's structure key and copied to the code twin."""
+        return {}
+
+    def structure(self) -> tuple:
+        """This generator's part of the world's structure key (what its compiled code depends on)."""
+        return (type(self).__name__, tuple(sorted(self._kinds.items())), tuple(sorted(self.static_code().items())))
+
+    def pack_members(self, slot: str) -> dict:
+        """This generator's arrays under their pack names (``slot`` prefix) for the world's pack."""
+        return {f"{slot}_{name}": arr for name, arr in self._arrays.items()}
+
+    def pack_types(self, slot: str) -> dict:
+        """The pack annotations of :meth:`pack_members`."""
+        return {f"{slot}_{name}": ti.types.ndarray(self._element(kind), 1) for name, kind in self._kinds.items()}
+
+    def code_twin(self, slot: str) -> "ForceGenerator":
+        """A data-free object of this class that the structure's kernels are compiled from: the
+        ``slot``, precision, dimension, array names and ``static_code()``, nothing of this world."""
+        twin = object.__new__(type(self))
+        twin.slot, twin._real, twin._dim = slot, self._real, self._dim
+        twin._names = tuple(self._kinds)
+        twin.__dict__.update(self.static_code())
+        return twin
+
+    def view(self, d):
+        """This generator's arrays in the pack ``d`` by their own names (in Taichi scope: call as
+        ``p = ti.static(self.view(d))``; only on a code twin)."""
+        return _view_type(self._names)(*(getattr(d, f"{self.slot}_{name}") for name in self._names))
+
     def _set(self, slot: str, value, write: str | None = None) -> None:
         """Store a checked parameter: before binding only the NumPy copy changes; after, the world
-        is told first (Verlet/leapfrog caches depend on the forces) and the fields are rewritten."""
+        is told first (Verlet/leapfrog caches depend on the forces) and the arrays are rewritten."""
         if self._binding is not None:
             self._binding.before_change()
         setattr(self, slot, value)
@@ -185,9 +257,22 @@ class ForceGenerator:
 
     def _per_particle(self, values: np.ndarray) -> np.ndarray:
         """A slot-long array holding ``values`` at this generator's ids, zero elsewhere."""
-        full = np.zeros(self._state.slots, dtype=self._np_real)
+        full = np.zeros(self._state.slots, dtype=np.float64)
         full[self._ids] = values
         return full
+
+    @classmethod
+    def example(cls, ids: np.ndarray, x: np.ndarray) -> "ForceGenerator":
+        """A representative instance over the particles ``ids`` at positions ``x`` (one row per id):
+        the every-generator world (``builders.every_generator_world``) and the tests that enumerate
+        ``GENERATORS`` build one of each generator this way."""
+        raise NotImplementedError(f"{cls.__name__} has no example")
+
+    @classmethod
+    def parameters(cls) -> tuple[str, ...]:
+        """The names of the run-time parameters (the :class:`Parameter` descriptors)."""
+        return tuple(name for klass in reversed(cls.__mro__) for name, attr in vars(klass).items()
+                     if isinstance(attr, Parameter))
 
     def checkpoint(self) -> dict:
         """The constructor's arguments, as the snapshot stores them (see ``snapshot_fields``)."""
@@ -208,16 +293,16 @@ class ForceGenerator:
         return 0.0
 
     @ti.func
-    def prepare(self, s, serial: ti.template()):
+    def prepare(self, d: ti.template(), s, serial: ti.template()):
         """Evaluate what the entries share at stage row ``s`` (nothing here; see the module docstring).
         ``serial``: run the loop on the launching thread (``Stages.serial``)."""
         pass
 
     @ti.func
-    def prepared_force(self, i, xi, vi, s):
+    def prepared_force(self, d: ti.template(), i, xi, vi, s):
         """The force on particle ``i`` at row ``s`` once ``prepare(s)`` ran (here: ``force``)."""
-        return self.force(i, xi, vi, s)
+        return self.force(d, i, xi, vi, s)
 
     @ti.func
-    def potential(self, i):
+    def potential(self, d: ti.template(), i):
         return ti.cast(0.0, self._real)

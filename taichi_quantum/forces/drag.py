@@ -1,5 +1,4 @@
 """Drag: a force against each particle's velocity, linear and quadratic in the speed."""
-from __future__ import annotations
 
 import numpy as np
 import taichi as ti
@@ -26,19 +25,23 @@ class Drag(ForceGenerator):
         self._ids = _checks.ids(ids)
         self.k1, self.k2 = k1, k2
 
-    def _declare(self, fb, capacity, dim):
+    @classmethod
+    def example(cls, ids, x):
+        return cls(ids, k1=0.01, k2=0.001)
+
+    def _declare(self, capacity, dim):
         # Per-particle slots (zero for particles outside the registry): a gather needs no lookup.
-        self.k1_field = ti.field(self._real)
-        self.k2_field = ti.field(self._real)
-        fb.dense(ti.i, capacity).place(self.k1_field, self.k2_field)
+        self._array("k1", capacity)
+        self._array("k2", capacity)
 
     def _upload(self):
-        self.k1_field.from_numpy(self._per_particle(self._k1))
-        self.k2_field.from_numpy(self._per_particle(self._k2))
+        self._write("k1", self._per_particle(self._k1))
+        self._write("k2", self._per_particle(self._k2))
 
     def max_damping_rate(self, inv_mass: np.ndarray) -> float:
         return float((self._k1 * inv_mass[self._ids]).max()) if self.size else 0.0
 
     @ti.func
-    def force(self, i, xi, vi, s):
-        return -(self.k1_field[i] + self.k2_field[i] * vi.norm()) * vi
+    def force(self, d: ti.template(), i, xi, vi, s):
+        p = ti.static(self.view(d))
+        return -(p.k1[i] + p.k2[i] * vi.norm()) * vi

@@ -1,6 +1,5 @@
 """Magnetism: the softened Coulomb law between every two charges (:class:`Magnetism`) and between
 each charge and one fixed charge (:class:`FixedMagnetism`)."""
-from __future__ import annotations
 
 import math
 
@@ -8,35 +7,32 @@ import numpy as np
 import taichi as ti
 
 from .. import _checks
-from ..state import padded_length
-from .base import ForceGenerator, Parameter, padded, real, same_shape
+from .base import ForceGenerator, Parameter, real, same_shape
 
 
 class CoulombLaw(ForceGenerator):
     """Softened Coulomb law ``F = k q1 q2 / (|d|^2 + eps)`` along ``d/|d|`` (like charges repel), zero
     for coincident charges; its potential ``U(r) = k q1 q2 / sqrt(eps) (pi/2 - atan(r/sqrt(eps)))``
-    satisfies ``-dU/dr = F`` and tends to ``k q1 q2 / r`` as eps -> 0. ``k`` and ``eps`` live in 0-d
-    fields."""
+    satisfies ``-dU/dr = F`` and tends to ``k q1 q2 / r`` as eps -> 0. ``k`` and ``eps`` live in
+    one-element arrays."""
 
     k = Parameter(real(0.0), "_write_law", "Magnetism constant (N m^2/C^2), >= 0.")
     eps = Parameter(real(0.0), "_write_law", "Softening (m^2), >= 0.")
 
-    def _declare_law(self, fb):
-        self.k_field = ti.field(self._real)
-        self.eps_field = ti.field(self._real)
-        fb.place(self.k_field, self.eps_field)
+    def _declare_law(self):
+        self._array("k", 1)
+        self._array("eps", 1)
 
     def _write_law(self):
-        self.k_field[None] = self._k
-        self.eps_field[None] = self._eps
+        self._write("k", [self._k])
+        self._write("eps", [self._eps])
 
-    def _declare_members(self, fb, capacity):
+    def _declare_members(self, capacity):
         """``member[i]`` = 1 for the particles of ``ids`` (a gather tests it without a lookup)."""
-        self.member = ti.field(ti.i32)
-        fb.dense(ti.i, capacity).place(self.member)
+        self._array("member", capacity, "int")
 
     def _upload_members(self):
-        self.member.from_numpy(self._per_particle(np.ones(self.size)).astype(np.int32))
+        self._write("member", self._per_particle(np.ones(self.size)))
 
     @ti.func
     def coulomb_force(self, d, kqq, eps):
@@ -97,42 +93,53 @@ class Magnetism(CoulombLaw):
         contiguous = np.array_equal(self._ids, np.arange(first, first + len(self._ids)))
         self._first = first if contiguous else -1
 
+    @classmethod
+    def example(cls, ids, x):
+        return cls(ids, k=1e-3, eps=1e-3)
+
     def entries(self):
         return self.size * self.size  # all pairs
 
-    def _declare(self, fb, capacity, dim):
-        self._declare_members(fb, capacity)
-        self.members = ti.field(ti.i32)
-        fb.dense(ti.i, padded_length(len(self._ids))).place(self.members)
-        self._declare_law(fb)
+    def static_code(self):
+        # contiguous ids: the gather reads x[first + t], a unit-stride loop that vectorises
+        return {"_contiguous": self._first >= 0}
+
+    def _declare(self, capacity, dim):
+        self._declare_members(capacity)
+        self._array("members", len(self._ids), "int")
+        self._array("first", 1, "int")
+        self._declare_law()
 
     def _upload(self):
         self._upload_members()
-        self.members.from_numpy(padded(self._ids, np.int32))
+        self._write("members", self._ids)
+        self._write("first", [max(self._first, 0)])
         self._write_law()
 
     @ti.func
-    def force(self, i, xi, vi, s):
+    def force(self, d: ti.template(), i, xi, vi, s):
+        p = ti.static(self.view(d))
         f = ti.Vector.zero(self._real, xi.n)
-        if self.member[i]:
-            kq = self.k_field[None] * self._state.charge[i]
-            eps = self.eps_field[None]
-            for t in range(ti.static(len(self._ids))):
-                j = t + ti.static(self._first) if ti.static(self._first >= 0) else self.members[t]
+        if p.member[i]:
+            kq = p.k[0] * d.charge[i]
+            eps = p.eps[0]
+            first = p.first[0]
+            for t in range(p.members.shape[0]):
+                j = t + first if ti.static(self._contiguous) else p.members[t]
                 # j == i needs no test: d = 0 there, and the law gives exactly zero at r = 0
-                f += self.coulomb_force(xi - self._state.x[s, j], kq * self._state.charge[j], eps)
+                f += self.coulomb_force(xi - d.x[s, j], kq * d.charge[j], eps)
         return f
 
     @ti.func
-    def potential(self, i):
+    def potential(self, d: ti.template(), i):
+        p = ti.static(self.view(d))
         u = ti.cast(0.0, self._real)
-        if self.member[i]:
-            kq = self.k_field[None] * self._state.charge[i]
-            for t in range(ti.static(len(self._ids))):
-                j = self.members[t]
+        if p.member[i]:
+            kq = p.k[0] * d.charge[i]
+            for t in range(p.members.shape[0]):
+                j = p.members[t]
                 if j != i:
-                    u += 0.5 * self.coulomb_energy(self._state.x[0, i] - self._state.x[0, j],
-                                                   kq * self._state.charge[j], self.eps_field[None])
+                    u += 0.5 * self.coulomb_energy(d.x[0, i] - d.x[0, j], kq * d.charge[j], p.eps[0])
         return u
 
 
@@ -152,17 +159,21 @@ class FixedMagnetism(CoulombLaw):
         self._position = _checks.real_array(position, "position", (-1,))
         self.charge, self.k, self.eps = charge, k, eps
 
+    @classmethod
+    def example(cls, ids, x):
+        """An attracting charge at the origin for the charges +1, a repelling one for -1."""
+        return cls(ids, position=np.zeros(x.shape[1]), charge=-1.0, k=1e-3, eps=1e-3)
+
     def check_binding(self, count, dim):
         super().check_binding(count, dim)
         if self._position.shape != (dim,):
             raise ValueError(f"position must have shape ({dim},), got {self._position.shape}")
 
-    def _declare(self, fb, capacity, dim):
-        self._declare_members(fb, capacity)
-        self.position_field = ti.Vector.field(dim, self._real)
-        self.charge_field = ti.field(self._real)
-        fb.place(self.position_field, self.charge_field)
-        self._declare_law(fb)
+    def _declare(self, capacity, dim):
+        self._declare_members(capacity)
+        self._array("position", 1, "vector")
+        self._array("charge", 1)
+        self._declare_law()
 
     def _upload(self):
         self._upload_members()
@@ -170,21 +181,23 @@ class FixedMagnetism(CoulombLaw):
         self._write_law()
 
     def _write_point(self):
-        self.position_field[None] = self._position.tolist()
-        self.charge_field[None] = self._charge
+        self._write("position", self._position[None])
+        self._write("charge", [self._charge])
 
     @ti.func
-    def force(self, i, xi, vi, s):
+    def force(self, d: ti.template(), i, xi, vi, s):
+        p = ti.static(self.view(d))
         f = ti.Vector.zero(self._real, xi.n)
-        if self.member[i]:
-            kqq = self.k_field[None] * self._state.charge[i] * self.charge_field[None]
-            f = self.coulomb_force(xi - self.position_field[None], kqq, self.eps_field[None])
+        if p.member[i]:
+            kqq = p.k[0] * d.charge[i] * p.charge[0]
+            f = self.coulomb_force(xi - p.position[0], kqq, p.eps[0])
         return f
 
     @ti.func
-    def potential(self, i):
+    def potential(self, d: ti.template(), i):
+        p = ti.static(self.view(d))
         u = ti.cast(0.0, self._real)
-        if self.member[i]:
-            kqq = self.k_field[None] * self._state.charge[i] * self.charge_field[None]
-            u = self.coulomb_energy(self._state.x[0, i] - self.position_field[None], kqq, self.eps_field[None])
+        if p.member[i]:
+            kqq = p.k[0] * d.charge[i] * p.charge[0]
+            u = self.coulomb_energy(d.x[0, i] - p.position[0], kqq, p.eps[0])
         return u

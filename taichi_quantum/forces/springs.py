@@ -5,26 +5,24 @@ import numpy as np
 import taichi as ti
 
 from .. import _checks
-from ..state import padded_length
-from .base import ForceGenerator, Parameter, incidence, padded, per_item, same_shape
+from .base import ForceGenerator, Parameter, incidence, per_item, same_shape
 
 
 class SpringLaw(ForceGenerator):
     """The spring law shared by both spring kinds: ``F = -(|d| - rest) k d/|d|`` with the *signed*
     extension (a compressed spring pushes) and zero force at zero length (no normalised zero vector).
-    Subclasses keep one stiffness and rest length per spring in ``stiffness_field``/``rest_field``."""
+    Subclasses keep one stiffness and rest length per spring in the arrays ``stiffness``/``rest``."""
 
     stiffness = Parameter(per_item(), "_write_law", "Spring constants (N/m), one per spring.")
     rest_length = Parameter(per_item(), "_write_law", "Rest lengths (m), one per spring.")
 
-    def _declare_law(self, fb, m: int) -> None:
-        self.stiffness_field = ti.field(self._real)
-        self.rest_field = ti.field(self._real)
-        fb.dense(ti.i, padded_length(m)).place(self.stiffness_field, self.rest_field)
+    def _declare_law(self, m: int) -> None:
+        self._array("stiffness", m)
+        self._array("rest", m)
 
     def _write_law(self):
-        self.stiffness_field.from_numpy(padded(self._stiffness, self._np_real))
-        self.rest_field.from_numpy(padded(self._rest_length, self._np_real))
+        self._write("stiffness", self._stiffness)
+        self._write("rest", self._rest_length)
 
     def _stiffest(self, ends: np.ndarray, inv_mass: np.ndarray) -> float:
         """4 k w over the springs and their particles ``ends``: a particle between springs feels up
@@ -34,21 +32,22 @@ class SpringLaw(ForceGenerator):
         return 4.0 * float(self._stiffness.max()) * float(inv_mass[ends].max())
 
     @ti.func
-    def spring_force(self, d, k):
-        """Force on the end at ``d`` from the other end (or anchor) of spring ``k``."""
+    def spring_force(self, p: ti.template(), d, k):
+        """Force on the end at ``d`` from the other end (or anchor) of spring ``k`` (``p``: this
+        generator's arrays)."""
         length = d.norm()
         f = ti.Vector.zero(self._real, d.n)
         if length > 0:
-            f = -(length - self.rest_field[k]) * self.stiffness_field[k] / length * d
+            f = -(length - p.rest[k]) * p.stiffness[k] / length * d
         return f
 
     @ti.func
-    def spring_energy(self, d, k):
-        stretch = d.norm() - self.rest_field[k]
-        return 0.5 * self.stiffness_field[k] * stretch * stretch
+    def spring_energy(self, p: ti.template(), d, k):
+        stretch = d.norm() - p.rest[k]
+        return 0.5 * p.stiffness[k] * stretch * stretch
 
     @ti.func
-    def spring_jacobian(self, d, k):
+    def spring_jacobian(self, p: ti.template(), d, k):
         """dF/dd of spring ``k``'s law, with the geometric term clamped for implicit solvers.
 
         Exactly, ``dF/dd = -k (u u^T + (1 - rest/|d|) (I - u u^T))`` with ``u = d/|d|``. For a
@@ -59,7 +58,7 @@ class SpringLaw(ForceGenerator):
         solve is a damped approximation across compressed springs only). At zero length the factor
         is 1 for ``rest = 0`` (the law is ``-k d`` there) and 0 otherwise (no direction).
         """
-        stiffness, rest = self.stiffness_field[k], self.rest_field[k]
+        stiffness, rest = p.stiffness[k], p.rest[k]
         length = d.norm()
         eye = ti.Matrix.identity(self._real, d.n)
         jac = ti.Matrix.zero(self._real, d.n, d.n)
@@ -104,6 +103,11 @@ class Spring(SpringLaw):
         if rest_length is not None:
             self.rest_length = rest_length
 
+    @classmethod
+    def example(cls, ids, x):
+        """A chain through ``ids`` in order."""
+        return cls(np.stack([ids[:-1], ids[1:]], axis=1), stiffness=10.0)
+
     @property
     def size(self) -> int:
         return len(self._pairs)
@@ -118,40 +122,32 @@ class Spring(SpringLaw):
             self._rest_length = np.linalg.norm(x[self._pairs[:, 0]] - x[self._pairs[:, 1]], axis=1)
         super().bind(binding)
 
-    def _declare(self, fb, capacity, dim):
+    def _declare(self, capacity, dim):
         m = len(self._pairs)
-        self._declare_law(fb, m)
+        self._declare_law(m)
         # Each spring's ends, and the force on its first end at the last prepare() (the second end
-        # feels the opposite). The i32 and real fields are in separate place()s (Vulkan overlaps them).
-        self.first, self.second = ti.field(ti.i32), ti.field(ti.i32)
-        fb.dense(ti.i, padded_length(m)).place(self.first, self.second)
-        self.pair_force = ti.Vector.field(dim, self._real)
-        fb.dense(ti.i, padded_length(m)).place(self.pair_force)
+        # feels the opposite).
+        self._array("first", m, "int")
+        self._array("second", m, "int")
+        self._array("pair_force", m, "vector")
         # CSR adjacency: entries offsets[i]..offsets[i+1] are particle i's springs: the other end,
         # the spring, and the spring signed for the gather of pair_force (k when i is the first end,
         # -1 - k when it is the second).
-        self.offsets = ti.field(ti.i32)
-        fb.dense(ti.i, padded_length(capacity + 1)).place(self.offsets)
-        self.other = ti.field(ti.i32)
-        self.spring_of = ti.field(ti.i32)
-        fb.dense(ti.i, padded_length(2 * m)).place(self.other, self.spring_of)
-        self.signed_spring = ti.field(ti.i32)
-        fb.dense(ti.i, padded_length(2 * m)).place(self.signed_spring)
+        self._array("offsets", capacity + 1, "int")
+        for name in ("other", "spring_of", "signed_spring"):
+            self._array(name, 2 * m, "int")
         a, b = self._pairs[:, 0], self._pairs[:, 1]
         offsets, order = incidence(np.concatenate([a, b]), capacity)
         springs = np.arange(m)
-        self._csr = (offsets, padded(np.concatenate([b, a])[order], np.int32),
-                     padded(np.concatenate([springs] * 2)[order], np.int32),
-                     padded(np.concatenate([springs, -1 - springs])[order], np.int32))
+        self._csr = {"offsets": offsets, "other": np.concatenate([b, a])[order],
+                     "spring_of": np.concatenate([springs] * 2)[order],
+                     "signed_spring": np.concatenate([springs, -1 - springs])[order]}
 
     def _upload(self):
-        offsets, other, spring_of, signed_spring = self._csr
-        self.first.from_numpy(padded(self._pairs[:, 0], np.int32))
-        self.second.from_numpy(padded(self._pairs[:, 1], np.int32))
-        self.offsets.from_numpy(padded(offsets, np.int32))
-        self.other.from_numpy(other)
-        self.spring_of.from_numpy(spring_of)
-        self.signed_spring.from_numpy(signed_spring)
+        for name, values in self._csr.items():
+            self._write(name, values)
+        self._write("first", self._pairs[:, 0])
+        self._write("second", self._pairs[:, 1])
         self._write_law()
 
     def entries(self):
@@ -161,59 +157,66 @@ class Spring(SpringLaw):
         return self._stiffest(self._pairs.reshape(-1), inv_mass)
 
     @ti.func
-    def force(self, i, xi, vi, s):
+    def force(self, d: ti.template(), i, xi, vi, s):
         """Particle i's springs evaluated from its end (each spring twice per tick; the implicit
         solver's gather)."""
+        p = ti.static(self.view(d))
         f = ti.Vector.zero(self._real, xi.n)
-        for e in range(self.offsets[i], self.offsets[i + 1]):
-            f += self.spring_force(xi - self._state.x[s, self.other[e]], self.spring_of[e])
+        for e in range(p.offsets[i], p.offsets[i + 1]):
+            f += self.spring_force(p, xi - d.x[s, p.other[e]], p.spring_of[e])
         return f
 
     @ti.func
-    def prepare(self, s, serial: ti.template()):
-        """pair_force[k] = the force of spring k on its first end at row s: each spring once."""
+    def prepare(self, d: ti.template(), s, serial: ti.template()):
+        """pair_force[k] = the force of spring k on its first end at row s: each spring once (an
+        empty generator's one padding entry joins particle 0 to itself: zero force, never read)."""
+        p = ti.static(self.view(d))
         ti.loop_config(serialize=serial)
-        for k in range(self.size):
-            d = self._state.x[s, self.first[k]] - self._state.x[s, self.second[k]]
-            self.pair_force[k] = self.spring_force(d, k)
+        for k in range(p.first.shape[0]):
+            dx = d.x[s, p.first[k]] - d.x[s, p.second[k]]
+            p.pair_force[k] = self.spring_force(p, dx, k)
 
     @ti.func
-    def prepared_force(self, i, xi, vi, s):
+    def prepared_force(self, d: ti.template(), i, xi, vi, s):
         """The signed pair forces of particle i's springs, summed in CSR order (fixed, no atomics).
         Bitwise the same as ``force``: the law is odd in d, and d = x_b - x_a is exactly -(x_a - x_b)."""
+        p = ti.static(self.view(d))
         f = ti.Vector.zero(self._real, xi.n)
-        for e in range(self.offsets[i], self.offsets[i + 1]):
-            code = self.signed_spring[e]
+        for e in range(p.offsets[i], p.offsets[i + 1]):
+            code = p.signed_spring[e]
             if code >= 0:
-                f += self.pair_force[code]
+                f += p.pair_force[code]
             else:
-                f -= self.pair_force[-1 - code]
+                f -= p.pair_force[-1 - code]
         return f
 
     @ti.func
-    def jacobian_apply(self, i, dx, s):
+    def jacobian_apply(self, d: ti.template(), i, dx: ti.template(), s):
         """(dF_i/dx) dx: the clamped Jacobian of particle i's springs (positions of row s) applied to
-        the displacement field ``dx`` (one vector per particle), gathered over i's springs."""
-        f = ti.Vector.zero(self._real, self._state.dim)
-        for e in range(self.offsets[i], self.offsets[i + 1]):
-            j = self.other[e]
-            jac = self.spring_jacobian(self._state.x[s, i] - self._state.x[s, j], self.spring_of[e])
+        the displacement array ``dx`` (one vector per particle), gathered over i's springs."""
+        p = ti.static(self.view(d))
+        f = ti.Vector.zero(self._real, self._dim)
+        for e in range(p.offsets[i], p.offsets[i + 1]):
+            j = p.other[e]
+            jac = self.spring_jacobian(p, d.x[s, i] - d.x[s, j], p.spring_of[e])
             f += jac @ (dx[i] - dx[j])
         return f
 
     @ti.func
-    def jacobian_diagonal(self, i, s):
+    def jacobian_diagonal(self, d: ti.template(), i, s):
         """dF_i/dx_i: the (dim, dim) diagonal block of the clamped Jacobian (for preconditioners)."""
-        jac = ti.Matrix.zero(self._real, self._state.dim, self._state.dim)
-        for e in range(self.offsets[i], self.offsets[i + 1]):
-            jac += self.spring_jacobian(self._state.x[s, i] - self._state.x[s, self.other[e]], self.spring_of[e])
+        p = ti.static(self.view(d))
+        jac = ti.Matrix.zero(self._real, self._dim, self._dim)
+        for e in range(p.offsets[i], p.offsets[i + 1]):
+            jac += self.spring_jacobian(p, d.x[s, i] - d.x[s, p.other[e]], p.spring_of[e])
         return jac
 
     @ti.func
-    def potential(self, i):
+    def potential(self, d: ti.template(), i):
+        p = ti.static(self.view(d))
         u = ti.cast(0.0, self._real)
-        for e in range(self.offsets[i], self.offsets[i + 1]):
-            u += 0.5 * self.spring_energy(self._state.x[0, i] - self._state.x[0, self.other[e]], self.spring_of[e])
+        for e in range(p.offsets[i], p.offsets[i + 1]):
+            u += 0.5 * self.spring_energy(p, d.x[0, i] - d.x[0, p.other[e]], p.spring_of[e])
         return u
 
 
@@ -245,62 +248,66 @@ class FixedSpring(SpringLaw):
         self._anchors = _checks.real_array(anchors, "anchors", (len(self._ids), -1))
         self.stiffness, self.rest_length = stiffness, rest_length
 
+    @classmethod
+    def example(cls, ids, x):
+        """The first particle held at its position."""
+        return cls(ids[:1], anchors=x[:1], stiffness=10.0)
+
     def check_binding(self, count, dim):
         super().check_binding(count, dim)
         if self._anchors.shape[1] != dim:
             raise ValueError(f"anchors must have shape ({len(self._ids)}, {dim}), got {self._anchors.shape}")
 
-    def _declare(self, fb, capacity, dim):
-        m = padded_length(len(self._ids))
-        self.anchor_field = ti.Vector.field(dim, self._real)
-        fb.dense(ti.i, m).place(self.anchor_field)
-        self._declare_law(fb, len(self._ids))
-        # an i32 member beside f64 ones in one place() overlaps on Taichi's Vulkan backend
-        self.entry = ti.field(ti.i32)
-        fb.dense(ti.i, m).place(self.entry)
-        self.offsets = ti.field(ti.i32)
-        fb.dense(ti.i, padded_length(capacity + 1)).place(self.offsets)
+    def _declare(self, capacity, dim):
+        m = len(self._ids)
+        self._array("anchor", m, "vector")
+        self._declare_law(m)
+        self._array("entry", m, "int")
+        self._array("offsets", capacity + 1, "int")
         self._capacity = capacity
 
     def _upload(self):
         offsets, order = incidence(self._ids, self._capacity)
-        self.offsets.from_numpy(padded(offsets, np.int32))
-        self.entry.from_numpy(padded(order, np.int32))
+        self._write("offsets", offsets)
+        self._write("entry", order)
         self._write_anchors()
         self._write_law()
 
     def _write_anchors(self):
-        self.anchor_field.from_numpy(padded(self._anchors, self._np_real))
+        self._write("anchor", self._anchors)
 
     def max_frequency_squared(self, inv_mass):
         return self._stiffest(self._ids, inv_mass)
 
     @ti.func
-    def force(self, i, xi, vi, s):
+    def force(self, d: ti.template(), i, xi, vi, s):
+        p = ti.static(self.view(d))
         f = ti.Vector.zero(self._real, xi.n)
-        for e in range(self.offsets[i], self.offsets[i + 1]):
-            k = self.entry[e]
-            f += self.spring_force(xi - self.anchor_field[k], k)
+        for e in range(p.offsets[i], p.offsets[i + 1]):
+            k = p.entry[e]
+            f += self.spring_force(p, xi - p.anchor[k], k)
         return f
 
     @ti.func
-    def jacobian_apply(self, i, dx, s):
+    def jacobian_apply(self, d: ti.template(), i, dx: ti.template(), s):
         """(dF_i/dx) dx for particle i's fixed springs (positions of row s); see :class:`Spring`."""
-        return self.jacobian_diagonal(i, s) @ dx[i]
+        return self.jacobian_diagonal(d, i, s) @ dx[i]
 
     @ti.func
-    def jacobian_diagonal(self, i, s):
+    def jacobian_diagonal(self, d: ti.template(), i, s):
         """dF_i/dx_i of particle i's fixed springs (the only non-zero block of their Jacobian)."""
-        jac = ti.Matrix.zero(self._real, self._state.dim, self._state.dim)
-        for e in range(self.offsets[i], self.offsets[i + 1]):
-            k = self.entry[e]
-            jac += self.spring_jacobian(self._state.x[s, i] - self.anchor_field[k], k)
+        p = ti.static(self.view(d))
+        jac = ti.Matrix.zero(self._real, self._dim, self._dim)
+        for e in range(p.offsets[i], p.offsets[i + 1]):
+            k = p.entry[e]
+            jac += self.spring_jacobian(p, d.x[s, i] - p.anchor[k], k)
         return jac
 
     @ti.func
-    def potential(self, i):
+    def potential(self, d: ti.template(), i):
+        p = ti.static(self.view(d))
         u = ti.cast(0.0, self._real)
-        for e in range(self.offsets[i], self.offsets[i + 1]):
-            k = self.entry[e]
-            u += self.spring_energy(self._state.x[0, i] - self.anchor_field[k], k)
+        for e in range(p.offsets[i], p.offsets[i + 1]):
+            k = p.entry[e]
+            u += self.spring_energy(p, d.x[0, i] - p.anchor[k], k)
         return u

@@ -8,10 +8,12 @@ An integrator is one class in one file. It declares
 * ``amplification(z)``: the spectral radius of one tick's 2x2 matrix on ``(x, v/w)`` for the
   oscillator (see ``theory``); Runge-Kutta-like schemes also give ``stability_function(w)``,
   their scalar ``R(lambda h)`` on ``y' = lambda y``;
-* ``body(st, n, dt, damp)``: one tick as a short list of the shared stages of ``st``
-  (:class:`~taichi_quantum.integrators.stages.Stages`), ending with ``v *= damp``.
+* ``body(st, d, n, dt, damp)``: one tick as a short list of the shared stages of ``st``
+  (:class:`~taichi_quantum.integrators.stages.StageCode`) over the world's pack ``d``, ending with
+  ``v *= damp``.
 
-The base class turns the body into kernels: in a serial world one kernel runs any number of ticks
+The base class turns the body into kernels, compiled once per structure and integrator (cached in
+``TICK_KERNELS``, whichever world asks first): in a serial world one kernel runs any number of ticks
 in an in-kernel loop (one launch for a whole ``run``); otherwise each launch runs one tick, its stages
 consecutive top-level parallel loops (a tick loop inside a kernel would run them serially). The same
 compiled body runs whether a tick comes
@@ -24,7 +26,8 @@ from dataclasses import dataclass
 
 import taichi as ti
 
-from .stages import Stages
+from . import theory
+from .stages import StageCode, Stages
 
 
 @dataclass(frozen=True)
@@ -78,21 +81,43 @@ class Integrator:
     def has_stability_function(cls) -> bool:
         return cls.stability_function.__func__ is not Integrator.stability_function.__func__
 
+    @classmethod
+    def tick_matrix(cls, z: float):
+        """One undamped tick's 2x2 matrix on ``(x, v/w)`` for ``x'' = -w^2 x`` at ``z = w h``
+        (docs/theory.md#linear-stability), whose spectral radius is ``amplification(z)``: here
+        ``R(iz)`` as a scaled rotation; the partitioned schemes give their drifts and kicks."""
+        return theory.rotation(cls.stability_function(1j * z))
+
+    @classmethod
+    def damped_stability_limit(cls, c: float) -> float:
+        """The largest ``z = w h`` with no growth on the oscillator when each tick ends with
+        ``v *= c``, ``c = damping ** h`` in [0, 1] (``c = 1``: ``stability_limit``;
+        docs/theory.md#damping-and-stability). Here found from ``diag(1, c) tick_matrix(z)`` by
+        Schur-Cohn (``theory.growth_onset``, cached); integrators with a closed form override it."""
+        return theory.growth_onset(cls.tick_matrix, float(c))
+
+    @classmethod
+    def evals_per_tick(cls, velocity_dependent: bool) -> int:
+        """Force evaluations per tick when some generator is ``velocity_dependent`` (or none is):
+        ``force_evals``, unless the scheme iterates for the velocity (Forest-Ruth)."""
+        return cls.force_evals
+
     # -- ticks ---------------------------------------------------------------------------------
     @ti.func
-    def body(self, st: ti.template(), n, dt, damp):
+    def body(self, st: ti.template(), d: ti.template(), n, dt, damp):
         """One tick (subclasses)."""
         pass
 
-    @ti.kernel
-    def _run_serial(self, st: ti.template(), n: ti.i32, dt: float, damp: float, ticks: ti.i32):
-        ti.loop_config(serialize=True)
-        for _ in range(ticks):
-            self.body(st, n, dt, damp)
-
-    @ti.kernel
-    def _run_parallel(self, st: ti.template(), n: ti.i32, dt: float, damp: float):
-        self.body(st, n, dt, damp)
+    @classmethod
+    def tick_kernels(cls, code: StageCode) -> "TickKernels":
+        """The tick kernels of this integrator for the structure of ``code`` (built once)."""
+        key = (code.key, cls.name)
+        kernels = TICK_KERNELS.get(key)
+        if kernels is None:
+            if any(k[0][0] != code.key[0] for k in TICK_KERNELS):
+                TICK_KERNELS.clear()  # compiled for an earlier tq.init: Taichi has dropped them
+            kernels = TICK_KERNELS[key] = TickKernels(cls(), code)
+        return kernels
 
     def prepare(self, st: Stages, ctx: StepContext) -> None:
         """Called before a batch of ticks (fill a cache, put a velocity lead in)."""
@@ -100,11 +125,12 @@ class Integrator:
     def advance(self, st: Stages, ctx: StepContext, ticks: int) -> StepFailure | None:
         """Run ``ticks`` ticks of ``ctx.dt``; ``None`` when all ran."""
         self.prepare(st, ctx)
+        kernels = self.tick_kernels(st.code)
         if st.serial:
-            self._run_serial(st, ctx.n, ctx.dt, ctx.damp, ticks)
+            kernels.run_serial(st.data, ctx.n, ctx.dt, ctx.damp, ticks)
         else:
             for _ in range(ticks):
-                self._run_parallel(st, ctx.n, ctx.dt, ctx.damp)
+                kernels.run_parallel(st.data, ctx.n, ctx.dt, ctx.damp)
         return None
 
     def invalidate(self, st: Stages | None, n: int) -> None:
@@ -139,3 +165,27 @@ class CachedAcceleration(Integrator):
     def restore(self, acc_valid, lead):
         self.acc_valid = acc_valid
 
+
+
+#: (structure key, integrator name) -> its :class:`TickKernels`.
+TICK_KERNELS: dict = {}
+
+
+class TickKernels:
+    """The two tick kernels of one integrator for one structure, compiled from ``owner.body`` (a
+    fresh instance of the integrator: the body reads no per-world state)."""
+
+    def __init__(self, owner: Integrator, code: StageCode):
+        Pack = code.pack_type
+
+        @ti.kernel
+        def run_serial(d: Pack, n: ti.i32, dt: float, damp: float, ticks: ti.i32):
+            ti.loop_config(serialize=True)
+            for _ in range(ticks):
+                owner.body(code, d, n, dt, damp)
+
+        @ti.kernel
+        def run_parallel(d: Pack, n: ti.i32, dt: float, damp: float):
+            owner.body(code, d, n, dt, damp)
+
+        self.run_serial, self.run_parallel = run_serial, run_parallel

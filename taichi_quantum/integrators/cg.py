@@ -39,11 +39,13 @@ scalar reduction ``total[None] += a[i]`` in a parallel loop is not: measured on 
 sum of 2^20 numbers gave the same bits in repeated runs at one thread count but different bits
 with 1, 2 and 4 threads, since each thread's partial sum covers a different range.)
 
-The solver's settings, last-tick statistics and scratch fields live on the world
-(``World.solver``, an :class:`ImplicitSolver`), so they survive switching integrators; the fields
-are allocated on the first implicit tick and freed by ``World.close()``.
+The solver's settings, last-tick statistics and scratch arrays live on the world
+(``World.solver``, an :class:`ImplicitSolver`), so they survive switching integrators; the arrays
+are allocated on the first implicit tick and dropped by ``World.close()``. The kernels are compiled
+once per structure (``cg_kernels``), like the tick kernels.
 """
 
+import functools
 import math
 import warnings
 
@@ -59,7 +61,7 @@ ON_FAILURE = ("warn", "raise")
 
 
 class ImplicitSolver:
-    """Settings, statistics and scratch fields of one world's implicit solve (``World.solver``).
+    """Settings, statistics and scratch arrays of one world's implicit solve (``World.solver``).
 
     tolerance: relative residual ``|b - A dv| / |b|`` at which CG stops, in (0, 1).
     max_iterations: cap on CG iterations per tick, >= 1. on_failure: what a tick that hits the cap
@@ -77,10 +79,7 @@ class ImplicitSolver:
         self.residual = 0.0  #: relative residual reached by the last implicit tick
         self.converged = True  #: whether the last implicit tick reached the tolerance
         self.failures = 0  #: implicit ticks that did not converge, in total
-        self._tree = None
-        self._fields = None
-        self._kernels = None
-        self._kernels_for = None  # the StageKernels (generator set) the kernels were built for
+        self._arrays = None  # the scratch arrays' pack, allocated on the first implicit tick
 
     # -- settings ----------------------------------------------------------------------------------
     @property
@@ -143,33 +142,23 @@ class ImplicitSolver:
 
     # -- lifetime ----------------------------------------------------------------------------------
     def destroy(self) -> None:
-        """Free the scratch fields (``World.close`` calls this)."""
-        if self._tree is not None:
-            self._tree.destroy()
-        self._tree = self._fields = self._kernels = self._kernels_for = None
+        """Drop the scratch arrays (``World.close`` calls this)."""
+        self._arrays = None
 
     def _allocate(self, state) -> None:
         real, dim, cap = state.real, state.dim, state.capacity
-        fb = ti.FieldsBuilder()
-        f = _SolverFields()
-        f.dv, f.r, f.z, f.p, f.q = (ti.Vector.field(dim, real) for _ in range(5))
-        f.precond = ti.Matrix.field(dim, dim, real)
-        f.w_a, f.w_b = ti.field(real), ti.field(real)
-        fb.dense(ti.i, cap).place(f.dv, f.r, f.z, f.p, f.q, f.precond, f.w_a, f.w_b)
-        f.part_a, f.part_b = ti.field(real), ti.field(real)
-        fb.dense(ti.i, (cap + BLOCK - 1) // BLOCK).place(f.part_a, f.part_b)
-        f.rz, f.rr, f.bb, f.alpha, f.beta = (ti.field(real) for _ in range(5))
-        fb.place(f.rz, f.rr, f.bb, f.alpha, f.beta)
-        self._tree = fb.finalize()
-        self._fields = f
+        vec, mat = ti.types.vector(dim, real), ti.types.matrix(dim, dim, real)
+        arrays = {f"cg_{name}": ti.ndarray(vec, cap) for name in ("dv", "r", "z", "p", "q")}
+        arrays["cg_precond"] = ti.ndarray(mat, cap)
+        arrays.update({f"cg_{name}": ti.ndarray(real, cap) for name in ("w_a", "w_b")})
+        arrays.update({f"cg_{name}": ti.ndarray(real, (cap + BLOCK - 1) // BLOCK) for name in ("part_a", "part_b")})
+        arrays["cg_scalars"] = ti.ndarray(real, len(SCALARS))
+        self._arrays = _solver_pack_type(dim, real)(**arrays)
 
     def _kernels_of(self, stages):
-        if self._fields is None:
+        if self._arrays is None:
             self._allocate(stages.state)
-        if self._kernels_for is not stages:
-            self._kernels = _CGKernels(stages.state, stages.generators, self._fields)
-            self._kernels_for = stages
-        return self._kernels
+        return cg_kernels(stages.code)
 
     # -- one tick ----------------------------------------------------------------------------------
     def solve(self, stages, ctx, tick: int) -> bool:
@@ -177,15 +166,16 @@ class ImplicitSolver:
         Returns False, without applying anything, when the system is not finite (the state had
         already blown up: the caller reports the divergence)."""
         kern = self._kernels_of(stages)
+        d, c = stages.data, self._arrays
         n, dt = ctx.n, ctx.dt
-        b_norm = kern.setup(n, dt)
+        b_norm = kern.setup(d, c, n, dt)
         iterations, residual = 0, 0.0
         if not math.isfinite(b_norm):
             residual = math.nan
         elif b_norm > 0:
             residual = 1.0
             while iterations < self._max_iterations and residual > self._tolerance:
-                residual = kern.iterate(n, dt * dt)
+                residual = kern.iterate(d, c, n, dt * dt)
                 iterations += 1
                 if not math.isfinite(residual):
                     break
@@ -199,7 +189,7 @@ class ImplicitSolver:
             return False
         if not converged and self._on_failure == "raise":
             raise SolverNotConverged(iterations, residual, self._tolerance)
-        kern.apply(n, dt, ctx.damp)
+        kern.apply(d, c, n, dt, ctx.damp)
         if not converged:
             warnings.warn(f"implicit_euler: CG stopped at relative residual {residual:.3g} after {iterations} "
                           f"iterations (tolerance {self._tolerance:.3g}) at tick {tick}; the tick "
@@ -207,44 +197,72 @@ class ImplicitSolver:
         return True
 
 
-class _SolverFields:
-    """Scratch fields of the CG solve (one SNode tree): dv (solution), r (residual), z (preconditioned
+#: The 0-d values of the solve, in the solver's ``scalars`` array: rz = r.z, rr = r.r, bb = b.b,
+#: alpha, beta.
+SCALARS = ("rz", "rr", "bb", "alpha", "beta")
+RZ, RR, BB, ALPHA, BETA = range(len(SCALARS))
+
+
+@functools.lru_cache(maxsize=None)
+def _solver_pack_type(dim: int, real):
+    """The scratch arrays of the CG solve: dv (solution), r (residual), z (preconditioned
     residual), p (search direction), q (A p; the velocity copy during set-up), precond (inverse
-    diagonal blocks), w_a/w_b (per-particle dot-product terms), part_a/part_b (block sums), and the
-    0-d scalars rz = r.z, rr = r.r, bb = b.b, alpha, beta."""
+    diagonal blocks), w_a/w_b (per-particle dot-product terms), part_a/part_b (block sums) and
+    ``scalars`` (``SCALARS``), each named ``cg_<name>`` (an argument pack's member names are kernel
+    argument names: a local variable of the same name in a kernel would clash)."""
+    vec, mat = ti.types.vector(dim, real), ti.types.matrix(dim, dim, real)
+    types = {f"cg_{name}": ti.types.ndarray(vec, 1) for name in ("dv", "r", "z", "p", "q")}
+    types["cg_precond"] = ti.types.ndarray(mat, 1)
+    types.update({f"cg_{name}": ti.types.ndarray(real, 1) for name in ("w_a", "w_b", "part_a", "part_b", "scalars")})
+    return ti.types.argpack(**types)
+
+
+#: structure key -> its :class:`_CGKernels`.
+_CG_KERNELS: dict = {}
+
+
+def cg_kernels(code) -> "_CGKernels":
+    """The CG kernels of the structure of ``code`` (a ``StageCode``), built once per structure."""
+    kernels = _CG_KERNELS.get(code.key)
+    if kernels is None:
+        if any(k[0] != code.key[0] for k in _CG_KERNELS):
+            _CG_KERNELS.clear()  # compiled for an earlier tq.init: Taichi has dropped them
+        kernels = _CG_KERNELS[code.key] = _CGKernels(code)
+    return kernels
 
 
 @ti.data_oriented
 class _CGKernels:
-    """The three kernels of an implicit tick, specialised for one world's generators: ``setup``
+    """The three kernels of an implicit tick, specialised for one structure's generators: ``setup``
     (right-hand side, preconditioner, first direction), ``iterate`` (one CG iteration; returns the
-    relative residual) and ``apply`` (the velocity and position update)."""
+    relative residual) and ``apply`` (the velocity and position update). Each takes the world's
+    pack ``d`` and the solver's scratch pack ``c``."""
 
-    def __init__(self, state, generators: tuple, f: _SolverFields):
-        self.state, self.f = state, f
-        self.real, self.dim = state.real, state.dim
-        self.generators = generators
-        self.implicit = tuple(g for g in generators if hasattr(g, "jacobian_apply"))
+    def __init__(self, code):
+        self.real, self.dim = code.real, code.dim
+        self.generators = code.generators
+        self.implicit = tuple(g for g in code.generators if hasattr(g, "jacobian_apply"))
+        self._build(code.pack_type, _solver_pack_type(code.dim, code.real))
 
     @ti.func
-    def stiffness_apply(self, i, dx: ti.template()):
+    def stiffness_apply(self, d: ti.template(), i, dx: ti.template()):
         """(K dx)_i over the implicit generators, at the positions of row 0."""
         kp = ti.Vector.zero(self.real, self.dim)
         for gen in ti.static(self.implicit):
-            kp += gen.jacobian_apply(i, dx, 0)
+            kp += gen.jacobian_apply(d, i, dx, 0)
         return kp
 
     @ti.func
-    def block_sums(self, n):
+    def block_sums(self, c: ti.template(), n):
         """Deterministic sums of w_a and w_b: per block in index order, into part_a/part_b."""
         for b in range((n + BLOCK - 1) // BLOCK):
             sa = ti.cast(0.0, self.real)
             sb = ti.cast(0.0, self.real)
             for i in range(b * BLOCK, ti.min(n, (b + 1) * BLOCK)):
-                sa += self.f.w_a[i]
-                sb += self.f.w_b[i]
-            self.f.part_a[b] = sa
-            self.f.part_b[b] = sb
+                sa += c.cg_w_a[i]
+                sb += c.cg_w_b[i]
+            c.cg_part_a[b] = sa
+            c.cg_part_b[b] = sb
 
     @ti.func
     def total(self, n, part: ti.template()):
@@ -254,78 +272,84 @@ class _CGKernels:
             s += part[b]
         return s
 
-    @ti.kernel
-    def setup(self, n: ti.i32, h: float) -> float:
-        """b = h (F0 + h K v0) (zero on fixed particles), dv = 0, r = b, z = p = P^-1 r; returns |b|."""
-        for i in range(n):
-            self.f.q[i] = self.state.v[0, i]
-            self.f.dv[i] = ti.Vector.zero(self.real, self.dim)
-        for i in range(n):
-            b = ti.Vector.zero(self.real, self.dim)
-            pinv = ti.Matrix.identity(self.real, self.dim)
-            if self.state.inv_mass[i] > 0:
-                m = 1.0 / self.state.inv_mass[i]
-                force = m * self.state.gravity[None]
-                for gen in ti.static(self.generators):
-                    force += gen.force(i, self.state.x[0, i], self.state.v[0, i], 0)
-                b = h * (force + h * self.stiffness_apply(i, self.f.q))
-                diag = m * ti.Matrix.identity(self.real, self.dim)
-                for gen in ti.static(self.implicit):
-                    diag -= h * h * gen.jacobian_diagonal(i, 0)
-                pinv = diag.inverse()
-            z = pinv @ b
-            self.f.precond[i] = pinv
-            self.f.r[i] = b
-            self.f.z[i] = z
-            self.f.p[i] = z
-            self.f.w_a[i] = b.dot(z)
-            self.f.w_b[i] = b.dot(b)
-        self.block_sums(n)
-        for _ in range(1):
-            self.f.rz[None] = self.total(n, self.f.part_a)
-            self.f.bb[None] = self.total(n, self.f.part_b)
-            self.f.rr[None] = self.f.bb[None]
-        return ti.sqrt(self.f.bb[None])
+    def _build(self, Pack, Scratch) -> None:
+        # closures, so that the annotations are this structure's pack types
+        cg = self
 
-    @ti.kernel
-    def iterate(self, n: ti.i32, h2: float) -> float:
-        """One preconditioned CG iteration; returns |r| / |b| after it."""
-        for i in range(n):
-            ap = self.f.p[i]  # identity rows of fixed particles (p is zero there)
-            if self.state.inv_mass[i] > 0:
-                ap = self.f.p[i] / self.state.inv_mass[i] - h2 * self.stiffness_apply(i, self.f.p)
-            self.f.q[i] = ap
-            self.f.w_a[i] = self.f.p[i].dot(ap)
-            self.f.w_b[i] = 0.0
-        self.block_sums(n)
-        for _ in range(1):
-            pq = self.total(n, self.f.part_a)
-            # p.Ap > 0 for p != 0 (A is SPD); otherwise stop moving and let the residual report it
-            self.f.alpha[None] = self.f.rz[None] / pq if pq > 0 else 0.0
-        for i in range(n):
-            alpha = self.f.alpha[None]
-            self.f.dv[i] += alpha * self.f.p[i]
-            r = self.f.r[i] - alpha * self.f.q[i]
-            z = self.f.precond[i] @ r
-            self.f.r[i] = r
-            self.f.z[i] = z
-            self.f.w_a[i] = r.dot(z)
-            self.f.w_b[i] = r.dot(r)
-        self.block_sums(n)
-        for _ in range(1):
-            rz = self.total(n, self.f.part_a)
-            self.f.beta[None] = rz / self.f.rz[None] if self.f.rz[None] > 0 else 0.0
-            self.f.rz[None] = rz
-            self.f.rr[None] = self.total(n, self.f.part_b)
-        for i in range(n):
-            self.f.p[i] = self.f.z[i] + self.f.beta[None] * self.f.p[i]
-        return ti.sqrt(self.f.rr[None] / self.f.bb[None])
+        @ti.kernel
+        def setup(d: Pack, c: Scratch, n: ti.i32, h: float) -> float:
+            """b = h (F0 + h K v0) (zero on fixed particles), dv = 0, r = b, z = p = P^-1 r; returns |b|."""
+            for i in range(n):
+                c.cg_q[i] = d.v[0, i]
+                c.cg_dv[i] = ti.Vector.zero(cg.real, cg.dim)
+            for i in range(n):
+                b = ti.Vector.zero(cg.real, cg.dim)
+                pinv = ti.Matrix.identity(cg.real, cg.dim)
+                if d.inv_mass[i] > 0:
+                    m = 1.0 / d.inv_mass[i]
+                    force = m * d.gravity[0]
+                    for gen in ti.static(cg.generators):
+                        force += gen.force(d, i, d.x[0, i], d.v[0, i], 0)
+                    b = h * (force + h * cg.stiffness_apply(d, i, c.cg_q))
+                    diag = m * ti.Matrix.identity(cg.real, cg.dim)
+                    for gen in ti.static(cg.implicit):
+                        diag -= h * h * gen.jacobian_diagonal(d, i, 0)
+                    pinv = diag.inverse()
+                z = pinv @ b
+                c.cg_precond[i] = pinv
+                c.cg_r[i] = b
+                c.cg_z[i] = z
+                c.cg_p[i] = z
+                c.cg_w_a[i] = b.dot(z)
+                c.cg_w_b[i] = b.dot(b)
+            cg.block_sums(c, n)
+            for _ in range(1):
+                c.cg_scalars[RZ] = cg.total(n, c.cg_part_a)
+                c.cg_scalars[BB] = cg.total(n, c.cg_part_b)
+                c.cg_scalars[RR] = c.cg_scalars[BB]
+            return ti.sqrt(c.cg_scalars[BB])
 
-    @ti.kernel
-    def apply(self, n: ti.i32, h: float, damp: float):
-        """v1 = v0 + dv, x += h v1, v = damp v1 (fixed particles stay)."""
-        for i in range(n):
-            if self.state.inv_mass[i] > 0:
-                v1 = self.state.v[0, i] + self.f.dv[i]
-                self.state.x[0, i] += h * v1
-                self.state.v[0, i] = damp * v1
+        @ti.kernel
+        def iterate(d: Pack, c: Scratch, n: ti.i32, h2: float) -> float:
+            """One preconditioned CG iteration; returns |r| / |b| after it."""
+            for i in range(n):
+                ap = c.cg_p[i]  # identity rows of fixed particles (p is zero there)
+                if d.inv_mass[i] > 0:
+                    ap = c.cg_p[i] / d.inv_mass[i] - h2 * cg.stiffness_apply(d, i, c.cg_p)
+                c.cg_q[i] = ap
+                c.cg_w_a[i] = c.cg_p[i].dot(ap)
+                c.cg_w_b[i] = 0.0
+            cg.block_sums(c, n)
+            for _ in range(1):
+                pq = cg.total(n, c.cg_part_a)
+                # p.Ap > 0 for p != 0 (A is SPD); otherwise stop moving and let the residual report it
+                c.cg_scalars[ALPHA] = c.cg_scalars[RZ] / pq if pq > 0 else 0.0
+            for i in range(n):
+                alpha = c.cg_scalars[ALPHA]
+                c.cg_dv[i] += alpha * c.cg_p[i]
+                r = c.cg_r[i] - alpha * c.cg_q[i]
+                z = c.cg_precond[i] @ r
+                c.cg_r[i] = r
+                c.cg_z[i] = z
+                c.cg_w_a[i] = r.dot(z)
+                c.cg_w_b[i] = r.dot(r)
+            cg.block_sums(c, n)
+            for _ in range(1):
+                rz = cg.total(n, c.cg_part_a)
+                c.cg_scalars[BETA] = rz / c.cg_scalars[RZ] if c.cg_scalars[RZ] > 0 else 0.0
+                c.cg_scalars[RZ] = rz
+                c.cg_scalars[RR] = cg.total(n, c.cg_part_b)
+            for i in range(n):
+                c.cg_p[i] = c.cg_z[i] + c.cg_scalars[BETA] * c.cg_p[i]
+            return ti.sqrt(c.cg_scalars[RR] / c.cg_scalars[BB])
+
+        @ti.kernel
+        def apply(d: Pack, c: Scratch, n: ti.i32, h: float, damp: float):
+            """v1 = v0 + dv, x += h v1, v = damp v1 (fixed particles stay)."""
+            for i in range(n):
+                if d.inv_mass[i] > 0:
+                    v1 = d.v[0, i] + c.cg_dv[i]
+                    d.x[0, i] += h * v1
+                    d.v[0, i] = damp * v1
+
+        self.setup, self.iterate, self.apply = setup, iterate, apply

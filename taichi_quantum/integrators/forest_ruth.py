@@ -40,39 +40,58 @@ class ForestRuth(CachedAcceleration):
             steps += [("drift", d), ("kick", k)]
         return theory.spectral_radius(theory.sequence(steps + [("drift", DRIFTS[-1])], z))
 
+    @classmethod
+    def tick_matrix(cls, z):
+        steps = []
+        for d, k in zip(DRIFTS, KICKS):
+            steps += [("drift", d), ("kick", k)]
+        return theory.sequence(steps + [("drift", DRIFTS[-1])], z)
+
+    @classmethod
+    def damped_stability_limit(cls, c):
+        """A palindrome (equal diagonal entries ``t``): ``|(1 + c) t| <= 1 + c`` is ``|t| <= 1``, the
+        undamped limit for every c (docs/theory.md#damping-and-stability)."""
+        return cls.stability_limit
+
+    @classmethod
+    def evals_per_tick(cls, velocity_dependent):
+        """Each kick iterates ``VELOCITY_ITERATIONS`` times for the velocity under a
+        velocity-dependent force: 9 evaluations per tick, 3 without."""
+        return cls.force_evals * (VELOCITY_ITERATIONS if velocity_dependent else 1)
+
     @ti.func
-    def kick_accel(self, st: ti.template(), i, xi, vi, a_old, c):
+    def kick_accel(self, st: ti.template(), d: ti.template(), i, xi, vi, a_old, c):
         """The acceleration of a kick of ``c`` (= fraction * h) at ``xi`` from velocity ``vi``. The
         iterations are a run-time loop, so the force code is compiled once per kick, not once per
         iteration (an every-generator world's tick kernel compiles 3x faster)."""
         ai = a_old
         # ti.static: one evaluation when no force reads the velocity, the loop is then gone
         for _ in range(ti.static(VELOCITY_ITERATIONS if st.velocity_dependent else 1)):
-            ai = st.accel(i, xi, vi + c / 2 * ai, 0)
+            ai = st.accel(d, i, xi, vi + c / 2 * ai, 0)
         return ai
 
     @ti.func
-    def body(self, st: ti.template(), n, dt, damp):
+    def body(self, st: ti.template(), d: ti.template(), n, dt, damp):
         if ti.static(st.fused):
             # Per-particle forces only: the seven sub-steps stay in registers.
             ti.loop_config(serialize=st.serial)
             for i in range(n):
-                xi, vi, ai = st.x[0, i], st.v[0, i], st.a[0, i]
+                xi, vi, ai = d.x[0, i], d.v[0, i], d.a[0, i]
                 for k in ti.static(range(3)):
                     xi += ti.static(DRIFTS[k]) * dt * vi
-                    ai = self.kick_accel(st, i, xi, vi, ai, ti.static(KICKS[k]) * dt)
+                    ai = self.kick_accel(st, d, i, xi, vi, ai, ti.static(KICKS[k]) * dt)
                     vi += ti.static(KICKS[k]) * dt * ai
-                st.x[0, i] = xi + ti.static(DRIFTS[3]) * dt * vi
-                st.a[0, i] = ai
-                st.v[0, i] = damp * vi
+                d.x[0, i] = xi + ti.static(DRIFTS[3]) * dt * vi
+                d.a[0, i] = ai
+                d.v[0, i] = damp * vi
         else:
             for k in ti.static(range(3)):
-                st.position_drift(n, ti.static(DRIFTS[k]) * dt, damp, False)
-                st.prepare(0)
+                st.position_drift(d, n, ti.static(DRIFTS[k]) * dt, damp, False)
+                st.prepare(d, 0)
                 ti.loop_config(serialize=st.serial)
                 for i in range(n):
                     c = ti.static(KICKS[k]) * dt
-                    ai = self.kick_accel(st, i, st.x[0, i], st.v[0, i], st.a[0, i], c)
-                    st.a[0, i] = ai
-                    st.v[0, i] += c * ai
-            st.position_drift(n, ti.static(DRIFTS[3]) * dt, damp, True)
+                    ai = self.kick_accel(st, d, i, d.x[0, i], d.v[0, i], d.a[0, i], c)
+                    d.a[0, i] = ai
+                    d.v[0, i] += c * ai
+            st.position_drift(d, n, ti.static(DRIFTS[3]) * dt, damp, True)

@@ -1,4 +1,6 @@
 """Implicit (linearised backward) Euler, springs implicit (the solve is in ``cg``)."""
+import math
+
 from .base import Integrator, StepFailure
 
 
@@ -14,6 +16,11 @@ class ImplicitEuler(Integrator):
     @classmethod
     def stability_function(cls, w):
         return 1 / (1 - w)
+
+    @classmethod
+    def damped_stability_limit(cls, c):
+        """``D_c = c/(1 + z^2) <= 1`` and ``|T_c| = (1 + c)/(1 + z^2) <= 1 + D_c``: every z, every c."""
+        return math.inf
 
     def advance(self, st, ctx, ticks):
         for done in range(ticks):

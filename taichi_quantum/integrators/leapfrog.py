@@ -1,4 +1,6 @@
 """Leapfrog with staggered velocities."""
+import math
+
 import taichi as ti
 
 from . import theory
@@ -27,6 +29,17 @@ class Leapfrog(CachedAcceleration):
     def amplification(cls, z):
         return theory.spectral_radius(theory.sequence([("drift", 1.0), ("kick", 1.0)], z))
 
+    @classmethod
+    def tick_matrix(cls, z):
+        """On ``(x_n, v_{n+1/2} / w)``: the damping hits the staggered velocity the next drift uses."""
+        return theory.sequence([("drift", 1.0), ("kick", 1.0)], z)
+
+    @classmethod
+    def damped_stability_limit(cls, c):
+        """``T_c = 1 + c - c z^2``, ``D_c = c``: ``c z^2 <= 2 (1 + c)``; no bound at ``c = 0``, where
+        no particle moves after the first tick (docs/theory.md#damping-and-stability)."""
+        return math.sqrt(2 * (1 + c) / c) if c > 0 else math.inf
+
     def prepare(self, st, ctx):
         super().prepare(st, ctx)
         if self._lead != ctx.dt / 2:
@@ -46,9 +59,9 @@ class Leapfrog(CachedAcceleration):
         self.acc_valid, self._lead = acc_valid, lead
 
     @ti.func
-    def body(self, st: ti.template(), n, dt, damp):
+    def body(self, st: ti.template(), d: ti.template(), n, dt, damp):
         if ti.static(st.fused):
-            st.drift_accel_kick(n, dt, 0.0, dt, dt / 2, damp)
+            st.drift_accel_kick(d, n, dt, 0.0, dt, dt / 2, damp)
         else:
-            st.drift(n, dt, 0.0)
-            st.accel_kick(n, dt, dt / 2, damp)
+            st.drift(d, n, dt, 0.0)
+            st.accel_kick(d, n, dt, dt / 2, damp)

@@ -20,28 +20,28 @@ class RK4(Integrator):
         return 1 + w + w ** 2 / 2 + w ** 3 / 6 + w ** 4 / 24
 
     @ti.func
-    def body(self, st: ti.template(), n, dt, damp):
+    def body(self, st: ti.template(), d: ti.template(), n, dt, damp):
         if ti.static(st.fused):
             # Per-particle forces only: the four stages stay in registers.
             ti.loop_config(serialize=st.serial)
             for i in range(n):
-                x0, v0 = st.x[0, i], st.v[0, i]
-                a0 = st.accel(i, x0, v0, 0)
+                x0, v0 = d.x[0, i], d.v[0, i]
+                a0 = st.accel(d, i, x0, v0, 0)
                 x1, v1 = x0 + dt / 2 * v0, v0 + dt / 2 * a0
-                a1 = st.accel(i, x1, v1, 0)
+                a1 = st.accel(d, i, x1, v1, 0)
                 x2, v2 = x0 + dt / 2 * v1, v0 + dt / 2 * a1
-                a2 = st.accel(i, x2, v2, 0)
+                a2 = st.accel(d, i, x2, v2, 0)
                 x3, v3 = x0 + dt * v2, v0 + dt * a2
-                a3 = st.accel(i, x3, v3, 0)
-                st.x[0, i] = x0 + dt / 6 * (v0 + 2 * v1 + 2 * v2 + v3)
-                st.v[0, i] = damp * (v0 + dt / 6 * (a0 + 2 * a1 + 2 * a2 + a3))
+                a3 = st.accel(d, i, x3, v3, 0)
+                d.x[0, i] = x0 + dt / 6 * (v0 + 2 * v1 + 2 * v2 + v3)
+                d.v[0, i] = damp * (v0 + dt / 6 * (a0 + 2 * a1 + 2 * a2 + a3))
         else:
-            st.euler_to(n, 0, dt / 2)
-            st.euler_to(n, 1, dt / 2)
-            st.euler_to(n, 2, dt)
-            st.prepare(3)
+            st.euler_to(d, n, 0, dt / 2)
+            st.euler_to(d, n, 1, dt / 2)
+            st.euler_to(d, n, 2, dt)
+            st.prepare(d, 3)
             ti.loop_config(serialize=st.serial)
             for i in range(n):
-                a3 = st.accel(i, st.x[3, i], st.v[3, i], 3)
-                st.x[0, i] += dt / 6 * (st.v[0, i] + 2 * st.v[1, i] + 2 * st.v[2, i] + st.v[3, i])
-                st.v[0, i] = damp * (st.v[0, i] + dt / 6 * (st.a[0, i] + 2 * st.a[1, i] + 2 * st.a[2, i] + a3))
+                a3 = st.accel(d, i, d.x[3, i], d.v[3, i], 3)
+                d.x[0, i] += dt / 6 * (d.v[0, i] + 2 * d.v[1, i] + 2 * d.v[2, i] + d.v[3, i])
+                d.v[0, i] = damp * (d.v[0, i] + dt / 6 * (d.a[0, i] + 2 * d.a[1, i] + 2 * d.a[2, i] + a3))

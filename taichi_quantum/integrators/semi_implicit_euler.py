@@ -1,4 +1,6 @@
 """Semi-implicit (symplectic) Euler."""
+import math
+
 import taichi as ti
 
 from . import theory
@@ -16,8 +18,18 @@ class SemiImplicitEuler(Integrator):
     def amplification(cls, z):
         return theory.spectral_radius(theory.sequence([("kick", 1.0), ("drift", 1.0)], z))
 
+    @classmethod
+    def tick_matrix(cls, z):
+        return theory.sequence([("kick", 1.0), ("drift", 1.0)], z)
+
+    @classmethod
+    def damped_stability_limit(cls, c):
+        """``T_c = 1 + c - z^2``, ``D_c = c``: ``z^2 <= 2 (1 + c)``, from 2 undamped down to sqrt(2)
+        at damping 0, where a tick is gradient descent (docs/theory.md#damped-semi-implicit-euler)."""
+        return math.sqrt(2 * (1 + c))
+
     @ti.func
-    def body(self, st: ti.template(), n, dt, damp):
+    def body(self, st: ti.template(), d: ti.template(), n, dt, damp):
         if ti.static(not st.fused):
-            st.accelerations(n, 0)
-        st.euler_update(n, dt, damp, True)
+            st.accelerations(d, n, 0)
+        st.euler_update(d, n, dt, damp, True)

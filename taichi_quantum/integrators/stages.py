@@ -1,4 +1,4 @@
-"""The shared stages every integrator's tick is built from, for one world's set of generators.
+"""The shared stages every integrator's tick is built from, for one structure of world.
 
 A stage is a ``@ti.func`` holding one parallel loop over the particles; an integrator's tick body
 (``Integrator.body``) is a short list of stages, and a tick kernel runs that body once or many
@@ -17,6 +17,15 @@ machine: 45-51 us per tick for 256 oscillators, against 1-6 us serially); a seri
 only its work, so it wins until the work itself is tens of microseconds (the springs scene's
 972 particles on 3,701 springs, about 8,400 entries, ran 4 RK4 ticks in 431 us serially and
 650 us in parallel).
+
+Compiled once per structure. The code (:class:`StageCode`: the stage ``ti.func``s and helper
+kernels) depends only on the world's *structure*: the runtime, precision and dimension, serial or
+parallel, whether it is fused, and each generator's ``structure()`` in order. It is built once per
+structure and process, from the generators' code twins, and every world of that structure (any
+size, any parameters) reuses its compiled kernels; a new process finds them in Taichi's disk cache.
+A world's data are its ndarrays, gathered into one argument pack ``d`` (state arrays by their own
+names, generator ``j``'s as ``gj_<name>``) and passed to every kernel; :class:`Stages` is one
+world's pair of code and pack.
 """
 
 import taichi as ti
@@ -29,170 +38,228 @@ from ..state import ParticleState
 SERIAL_WORK = 16384
 
 
-@ti.data_oriented
+def structure_key(state: ParticleState, generators: tuple, serial: bool) -> tuple:
+    """What the compiled code of a world depends on (and nothing else)."""
+    return (RUNTIME.generation, RUNTIME.arch, str(state.real), state.dim, serial,
+            tuple(gen.structure() for gen in generators))
+
+
+_CODE: dict = {}
+
+
+def stage_code(state: ParticleState, generators: tuple, serial: bool) -> "StageCode":
+    """The structure's :class:`StageCode`, built on first use in this process (and runtime)."""
+    key = structure_key(state, generators, serial)
+    code = _CODE.get(key)
+    if code is None:
+        if any(k[0] != RUNTIME.generation for k in _CODE):
+            _CODE.clear()  # compiled for an earlier tq.init: Taichi has dropped them
+        code = _CODE[key] = StageCode(key, state, generators, serial)
+    return code
+
+
 class Stages:
-    """The stage functions and the helper kernels (acceleration cache, kick, energy, finiteness) of
-    one world, specialised for its generators. Built again (recompiled on first use) only when a
-    generator is added; every run-time parameter is a kernel argument or a field."""
+    """One world's stages: the structure's shared :class:`StageCode` and the world's argument pack.
+    Built again only when a generator is added; every run-time parameter lives in an array."""
 
     def __init__(self, state: ParticleState, generators: tuple):
+        work = state.capacity + sum(g.entries() for g in generators)
+        serial = RUNTIME.arch == "cpu" and work <= SERIAL_WORK
+        self.code = stage_code(state, generators, serial)
         self.state = state
-        self.generators = generators
-        self.real, self.dim = state.real, state.dim
-        self.x, self.v, self.a = state.x, state.v, state.a
-        self.inv_mass, self.gravity = state.inv_mass, state.gravity
+        members = state.members()
+        for j, gen in enumerate(generators):
+            members.update(gen.pack_members(f"g{j}"))
+        self.data = self.code.pack_type(**members)
+        self.serial, self.fused = self.code.serial, self.code.fused
+        self.velocity_dependent = self.code.velocity_dependent
+
+    # -- helper kernels outside the tick ----------------------------------------------------------
+    def fill_accelerations(self, n: int) -> None:
+        """Fill the acceleration cache a[0] = A(x, v) (Verlet, leapfrog, Forest-Ruth after a change)."""
+        self.code.fill_accelerations(self.data, n)
+
+    def kick(self, n: int, c: float) -> None:
+        """v += c a (leapfrog's velocity lead put in or taken out)."""
+        self.code.kick(self.data, n, c)
+
+    def energy(self, n: int, lead: float) -> None:
+        """Per-particle energy shares into ``e_kin``/``e_pot`` (summed on the host in a fixed order)."""
+        self.code.energy(self.data, n, lead)
+
+    def first_non_finite(self, n: int) -> int:
+        """Lowest index of a particle whose position or velocity is not finite, n if none (an
+        integer ``atomic_min``: the same answer on every thread count)."""
+        return self.code.first_non_finite(self.data, n)
+
+
+@ti.data_oriented
+class StageCode:
+    """The stage functions and the helper kernels of one structure, specialised for its generator
+    kinds (from their code twins); every kernel takes the world's pack ``d`` first."""
+
+    def __init__(self, key: tuple, state: ParticleState, generators: tuple, serial: bool):
+        self.key = key
+        self.real, self.dim, self.serial = state.real, state.dim, serial
+        self.generators = tuple(gen.code_twin(f"g{j}") for j, gen in enumerate(generators))
         self.fused = not any(g.coupled for g in generators)
         self.velocity_dependent = any(g.velocity_dependent for g in generators)
-        work = state.capacity + sum(g.entries() for g in generators)
-        self.serial = RUNTIME.arch == "cpu" and work <= SERIAL_WORK
+        types = ParticleState.member_types(state.dim, state.real)
+        for j, gen in enumerate(generators):
+            types.update(gen.pack_types(f"g{j}"))
+        self.pack_type = ti.types.argpack(**types)
         # Exponent bits all ones <=> inf or NaN. Tested on the bits because fast math lets the
         # compiler assume that floats are finite (so x != x could be folded away).
         self._bits, self._exp_mask = (ti.u64, 0x7FF0000000000000) if self.real == ti.f64 else (ti.u32, 0x7F800000)
+        self._build_kernels()
 
     # -- the acceleration ----------------------------------------------------------------------
     @ti.func
-    def accel(self, i, xi, vi, s):
+    def accel(self, d: ti.template(), i, xi, vi, s):
         """a_i = g + (sum of the generators' forces) / m_i at stage row s; zero for a fixed particle."""
         f = ti.Vector.zero(self.real, self.dim)
         for gen in ti.static(self.generators):
-            f += gen.prepared_force(i, xi, vi, s)
+            f += gen.prepared_force(d, i, xi, vi, s)
         acc = ti.Vector.zero(self.real, self.dim)
-        if self.inv_mass[i] > 0:
-            acc = self.gravity[None] + self.inv_mass[i] * f
+        if d.inv_mass[i] > 0:
+            acc = d.gravity[0] + d.inv_mass[i] * f
         return acc
 
     @ti.func
-    def prepare(self, s):
+    def prepare(self, d: ti.template(), s):
         """Every generator's ``prepare(s)`` (springs: each spring's force once, in a parallel loop
         over the springs): called before each coupled loop that evaluates ``accel`` at row s."""
         for gen in ti.static(self.generators):
-            gen.prepare(s, self.serial)
+            gen.prepare(d, s, self.serial)
 
     # -- stages (each a parallel loop over the particles) ---------------------------------------
     @ti.func
-    def accelerations(self, n, s):
+    def accelerations(self, d: ti.template(), n, s):
         """a[s] = A(x[s], v[s])."""
-        self.prepare(s)
+        self.prepare(d, s)
         ti.loop_config(serialize=self.serial)
         for i in range(n):
-            self.a[s, i] = self.accel(i, self.x[s, i], self.v[s, i], s)
+            d.a[s, i] = self.accel(d, i, d.x[s, i], d.v[s, i], s)
 
     @ti.func
-    def euler_to(self, n, s, h):
+    def euler_to(self, d: ti.template(), n, s, h):
         """a[s] at stage s, then Euler from the base state by h to stage s + 1. The positions
         written (row s + 1) are not the ones read (row s), so this is race-free in one loop."""
-        self.prepare(s)
+        self.prepare(d, s)
         ti.loop_config(serialize=self.serial)
         for i in range(n):
-            ai = self.accel(i, self.x[s, i], self.v[s, i], s)
-            self.a[s, i] = ai
-            self.x[s + 1, i] = self.x[0, i] + h * self.v[s, i]
-            self.v[s + 1, i] = self.v[0, i] + h * ai
+            ai = self.accel(d, i, d.x[s, i], d.v[s, i], s)
+            d.a[s, i] = ai
+            d.x[s + 1, i] = d.x[0, i] + h * d.v[s, i]
+            d.v[s + 1, i] = d.v[0, i] + h * ai
 
     @ti.func
-    def euler_update(self, n, dt, damp, semi: ti.template()):
+    def euler_update(self, d: ti.template(), n, dt, damp, semi: ti.template()):
         """Explicit (``semi`` False: x with the old v) or semi-implicit (x with the new v) Euler
         from a[0] (computed in the same loop when ``fused``), then v *= damp."""
         ti.loop_config(serialize=self.serial)
         for i in range(n):
-            xi, vi = self.x[0, i], self.v[0, i]
-            ai = self.accel(i, xi, vi, 0) if ti.static(self.fused) else self.a[0, i]
+            xi, vi = d.x[0, i], d.v[0, i]
+            ai = self.accel(d, i, xi, vi, 0) if ti.static(self.fused) else d.a[0, i]
             if ti.static(semi):
                 vi += dt * ai
                 xi += dt * vi
             else:
                 xi += dt * vi
                 vi += dt * ai
-            self.x[0, i] = xi
-            self.v[0, i] = damp * vi
+            d.x[0, i] = xi
+            d.v[0, i] = damp * vi
 
     @ti.func
-    def drift(self, n, h, kick):
+    def drift(self, d: ti.template(), n, h, kick):
         """v += kick * a (the cached acceleration), then x += h v."""
         ti.loop_config(serialize=self.serial)
         for i in range(n):
-            vi = self.v[0, i] + kick * self.a[0, i]
-            self.v[0, i] = vi
-            self.x[0, i] += h * vi
+            vi = d.v[0, i] + kick * d.a[0, i]
+            d.v[0, i] = vi
+            d.x[0, i] += h * vi
 
     @ti.func
-    def accel_kick(self, n, kick, predict, damp):
+    def accel_kick(self, d: ti.template(), n, kick, predict, damp):
         """a = A(x, v + predict * a_old), then v = damp (v + kick * a). The stored velocity lags x
         here; velocity-dependent forces (drag) see it extrapolated to x's time with the cached
         acceleration: O(h^2) instead of O(h). Position-only forces ignore the velocity."""
-        self.prepare(0)
+        self.prepare(d, 0)
         ti.loop_config(serialize=self.serial)
         for i in range(n):
-            ai = self.accel(i, self.x[0, i], self.v[0, i] + predict * self.a[0, i], 0)
-            self.a[0, i] = ai
-            self.v[0, i] = damp * (self.v[0, i] + kick * ai)
+            ai = self.accel(d, i, d.x[0, i], d.v[0, i] + predict * d.a[0, i], 0)
+            d.a[0, i] = ai
+            d.v[0, i] = damp * (d.v[0, i] + kick * ai)
 
     @ti.func
-    def drift_accel_kick(self, n, h, kick0, kick1, predict, damp):
+    def drift_accel_kick(self, d: ti.template(), n, h, kick0, kick1, predict, damp):
         """drift and accel_kick in one loop, for per-particle forces only (``fused``)."""
         ti.loop_config(serialize=self.serial)
         for i in range(n):
-            a_old = self.a[0, i]
-            vi = self.v[0, i] + kick0 * a_old
-            xi = self.x[0, i] + h * vi
-            ai = self.accel(i, xi, vi + predict * a_old, 0)
-            self.x[0, i] = xi
-            self.a[0, i] = ai
-            self.v[0, i] = damp * (vi + kick1 * ai)
+            a_old = d.a[0, i]
+            vi = d.v[0, i] + kick0 * a_old
+            xi = d.x[0, i] + h * vi
+            ai = self.accel(d, i, xi, vi + predict * a_old, 0)
+            d.x[0, i] = xi
+            d.a[0, i] = ai
+            d.v[0, i] = damp * (vi + kick1 * ai)
 
     @ti.func
-    def position_drift(self, n, h, damp, last: ti.template()):
+    def position_drift(self, d: ti.template(), n, h, damp, last: ti.template()):
         """x += h v; in the ``last`` drift of a tick also v *= damp."""
         ti.loop_config(serialize=self.serial)
         for i in range(n):
-            self.x[0, i] += h * self.v[0, i]
+            d.x[0, i] += h * d.v[0, i]
             if ti.static(last):
-                self.v[0, i] = damp * self.v[0, i]
-
-    # -- helper kernels outside the tick ----------------------------------------------------------
-    @ti.kernel
-    def fill_accelerations(self, n: ti.i32):
-        """Fill the acceleration cache a[0] = A(x, v) (Verlet, leapfrog, Forest-Ruth after a change)."""
-        self.accelerations(n, 0)
-
-    @ti.kernel
-    def kick(self, n: ti.i32, c: float):
-        """v += c a (leapfrog's velocity lead put in or taken out)."""
-        ti.loop_config(serialize=self.serial)
-        for i in range(n):
-            self.v[0, i] += c * self.a[0, i]
-
-    @ti.kernel
-    def energy(self, n: ti.i32, lead: float):
-        """Per-particle energy shares into ``e_kin``/``e_pot`` (summed on the host in a fixed order)."""
-        ti.loop_config(serialize=self.serial)
-        for i in range(n):
-            ek = ti.cast(0.0, self.real)
-            ep = ti.cast(0.0, self.real)
-            if self.inv_mass[i] > 0:
-                vi = self.v[0, i] - lead * self.a[0, i]  # leapfrog: velocity synchronised with x
-                ek = 0.5 * vi.dot(vi) / self.inv_mass[i]
-                ep = -self.gravity[None].dot(self.x[0, i]) / self.inv_mass[i]
-            for gen in ti.static(self.generators):
-                ep += gen.potential(i)
-            self.state.e_kin[i] = ek
-            self.state.e_pot[i] = ep
+                d.v[0, i] = damp * d.v[0, i]
 
     @ti.func
     def non_finite(self, value):
         mask = self._bits(self._exp_mask)
         return (ti.bit_cast(value, self._bits) & mask) == mask
 
-    @ti.kernel
-    def first_non_finite(self, n: ti.i32) -> ti.i32:
-        """Lowest index of a particle whose position or velocity is not finite, n if none (an
-        integer ``atomic_min``: the same answer on every thread count)."""
-        first = n
-        ti.loop_config(serialize=self.serial)
-        for i in range(n):
-            bad = False
-            for d in ti.static(range(self.dim)):
-                bad |= self.non_finite(self.x[0, i][d]) | self.non_finite(self.v[0, i][d])
-            if bad:
-                ti.atomic_min(first, i)
-        return first
+    # -- helper kernels outside the tick (see the wrappers on Stages) -------------------------------
+    def _build_kernels(self) -> None:
+        # Kernels are closures over this object so that their argument annotation is the
+        # structure's own pack type (one compile per structure, not per world).
+        code, Pack = self, self.pack_type
+
+        @ti.kernel
+        def fill_accelerations(d: Pack, n: ti.i32):
+            code.accelerations(d, n, 0)
+
+        @ti.kernel
+        def kick(d: Pack, n: ti.i32, c: float):
+            ti.loop_config(serialize=code.serial)
+            for i in range(n):
+                d.v[0, i] += c * d.a[0, i]
+
+        @ti.kernel
+        def energy(d: Pack, n: ti.i32, lead: float):
+            ti.loop_config(serialize=code.serial)
+            for i in range(n):
+                ek = ti.cast(0.0, code.real)
+                ep = ti.cast(0.0, code.real)
+                if d.inv_mass[i] > 0:
+                    vi = d.v[0, i] - lead * d.a[0, i]  # leapfrog: velocity synchronised with x
+                    ek = 0.5 * vi.dot(vi) / d.inv_mass[i]
+                    ep = -d.gravity[0].dot(d.x[0, i]) / d.inv_mass[i]
+                for gen in ti.static(code.generators):
+                    ep += gen.potential(d, i)
+                d.e_kin[i] = ek
+                d.e_pot[i] = ep
+
+        @ti.kernel
+        def first_non_finite(d: Pack, n: ti.i32) -> ti.i32:
+            first = n
+            ti.loop_config(serialize=code.serial)
+            for i in range(n):
+                bad = False
+                for k in ti.static(range(code.dim)):
+                    bad |= code.non_finite(d.x[0, i][k]) | code.non_finite(d.v[0, i][k])
+                if bad:
+                    ti.atomic_min(first, i)
+            return first
+
+        self.fill_accelerations, self.kick, self.energy = fill_accelerations, kick, energy
+        self.first_non_finite = first_non_finite

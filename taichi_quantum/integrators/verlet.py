@@ -18,10 +18,20 @@ class VelocityVerlet(CachedAcceleration):
     def amplification(cls, z):
         return theory.spectral_radius(theory.sequence([("kick", 0.5), ("drift", 1.0), ("kick", 0.5)], z))
 
+    @classmethod
+    def tick_matrix(cls, z):
+        return theory.sequence([("kick", 0.5), ("drift", 1.0), ("kick", 0.5)], z)
+
+    @classmethod
+    def damped_stability_limit(cls, c):
+        """Time-reversible (equal diagonal entries ``t``): ``|(1 + c) t| <= 1 + c`` is ``|t| <= 1``,
+        the undamped limit for every c (docs/theory.md#damping-and-stability)."""
+        return cls.stability_limit
+
     @ti.func
-    def body(self, st: ti.template(), n, dt, damp):
+    def body(self, st: ti.template(), d: ti.template(), n, dt, damp):
         if ti.static(st.fused):
-            st.drift_accel_kick(n, dt, dt / 2, dt / 2, dt / 2, damp)
+            st.drift_accel_kick(d, n, dt, dt / 2, dt / 2, dt / 2, damp)
         else:
-            st.drift(n, dt, dt / 2)
-            st.accel_kick(n, dt / 2, dt / 2, damp)
+            st.drift(d, n, dt, dt / 2)
+            st.accel_kick(d, n, dt / 2, dt / 2, damp)

@@ -1,0 +1,64 @@
+"""``python -m taichi_quantum.fingerprint``: one state hash per integrator and precision for a fixed
+scenario, so two machines (or backends, or commits) can check that they compute the same bits.
+
+The scenario: :func:`~taichi_quantum.builders.every_generator_world` (drag, a chain of springs, a
+fixed spring, all-pairs magnetism, a fixed charge, damping) with ``PARTICLES`` particles, in 2-D and
+in 3-D (the same world with a third coordinate), run for ``TICKS`` ticks of ``DT`` through ``run()``.
+The hash is the first 16 hex digits of the SHA-256 of the final positions and velocities, in the
+float64 copies the public API returns (exact: every f32 value is a float64 value).
+
+Prints one line per case, ``NAME PRECISION HASH16``, where NAME is ``<integrator>-<dim>d``.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import sys
+
+import numpy as np
+
+from . import cli
+from .builders import every_generator_world
+from .integrators import INTEGRATORS
+from .runtime import ARCHS, PRECISIONS, init
+
+PARTICLES = 24
+TICKS = 200
+DT = 1 / 240
+DIMS = (2, 3)
+
+
+def case_hash(world) -> str:
+    """First 16 hex digits of SHA-256 over the world's positions then velocities."""
+    digest = hashlib.sha256()
+    digest.update(np.ascontiguousarray(world.positions()).tobytes())
+    digest.update(np.ascontiguousarray(world.velocities()).tobytes())
+    return digest.hexdigest()[:16]
+
+
+def fingerprint(precision: str, integrators=INTEGRATORS, dims=DIMS, ticks: int = TICKS) -> list[tuple[str, str, str]]:
+    """``(name, precision, hash16)`` for each integrator and dimension, on the current runtime."""
+    rows = []
+    for dim in dims:
+        for name in integrators:
+            with every_generator_world(PARTICLES, integrator=name, dim=dim) as world:
+                world.run(ticks, DT)
+                rows.append((f"{name}-{dim}d", precision, case_hash(world)))
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = cli.OneLineParser(prog="python -m taichi_quantum.fingerprint", description=__doc__.splitlines()[0])
+    parser.add_argument("--arch", default="cpu", choices=ARCHS, help="Taichi backend (default cpu)")
+    parser.add_argument("--precision", choices=PRECISIONS, action="append",
+                        help="f32 or f64; repeat for both (default: both)")
+    args = parser.parse_args(argv)
+    for precision in args.precision or PRECISIONS:
+        init(arch=args.arch, precision=precision)
+        for row in fingerprint(precision):
+            print(" ".join(row), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,84 @@
+"""Kernels are compiled once per structure: a second world of the same structure (other sizes,
+other parameters, other particles) reuses the first one's kernels and computes the same bits."""
+import numpy as np
+import pytest
+
+import taichi_quantum as tq
+from taichi_quantum import fingerprint
+from taichi_quantum.builders import every_generator_world
+from taichi_quantum.integrators import REGISTRY, cg
+from taichi_quantum.integrators.stages import _CODE
+
+from pathlib import Path
+
+BEFORE = Path(__file__).parent / "data" / "bits_e201542_exact.txt"
+
+
+def _compiled(kernel) -> int:
+    return len(kernel._primal.compiled_kernels)
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "leapfrog", "implicit_euler"])
+def test_a_second_world_of_the_same_structure_compiles_nothing(integrator):
+    with every_generator_world(10, integrator=integrator) as first:
+        first.run(10, 1 / 240)
+        first.energy()
+        code = first.stages.code
+        kernels = REGISTRY[integrator].tick_kernels(code)
+        compiled = {name: _compiled(k) for name, k in
+                    (("serial", kernels.run_serial), ("energy", code.energy))}
+    # another size, other parameters and another integrator history: the same structure
+    with every_generator_world(13, integrator="euler", seed=9) as second:
+        second.integrator = integrator
+        second.generators[1].stiffness = 3.0
+        second.run(10, 1 / 240)
+        second.energy()
+        assert second.stages.code is code
+        assert REGISTRY[integrator].tick_kernels(second.stages.code) is kernels
+        assert _compiled(kernels.run_serial) == compiled["serial"]
+        assert _compiled(code.energy) == compiled["energy"]
+        if integrator == "implicit_euler":
+            assert _compiled(cg.cg_kernels(code).iterate) == 1
+
+
+def test_another_structure_gets_its_own_code():
+    with every_generator_world(8) as world, tq.World(capacity=8) as plain:
+        plain.add_particles(np.zeros((2, 2)))
+        plain.add(tq.Drag([0, 1], k1=0.1))
+        assert plain.stages.code is not world.stages.code
+        contiguous, scattered = (tq.World(capacity=8) for _ in range(2))
+        for w, ids in ((contiguous, [0, 1, 2]), (scattered, [2, 0, 1])):
+            w.add_particles(np.eye(3, 2))
+            w.add(tq.Magnetism(ids))
+        # contiguous ids compile a unit-stride gather: a structure of its own
+        assert contiguous.stages.code is not scattered.stages.code
+        contiguous.close()
+        scattered.close()
+
+
+def test_a_closed_world_leaves_no_data_in_the_shared_code():
+    with every_generator_world(8) as world:
+        world.run(2, 1 / 240)
+        code = world.stages.code
+    for twin in code.generators:
+        assert not getattr(twin, "_arrays", {}) and not hasattr(twin, "_ids")
+    assert code in _CODE.values()
+
+
+@pytest.fixture
+def exact_math():
+    yield
+    tq.init(arch="cpu", precision="f64")
+
+
+@pytest.mark.parametrize("precision,dim", [("f64", 2), ("f32", 3)])
+def test_same_bits_as_before_the_change(exact_math, precision, dim):
+    """Every integrator on the every-generator world gives the bits recorded at e201542 (fields,
+    one compile per world), with exact floating-point math (fast math lets the vectoriser reorder
+    the all-pairs sum, so its bits depend on the code's shape and on the CPU)."""
+    before = {tuple(line.split()[:2]): line.split()[2] for line in BEFORE.read_text().splitlines()
+              if line and not line.startswith("#")}
+    tq.init(arch="cpu", precision=precision, fast_math=False)
+    rows = fingerprint.fingerprint(precision, dims=(dim,))
+    changed = [name for name, prec, h in rows if before[(name, prec)] != h]
+    assert not changed, f"bits changed for {changed}"
