@@ -12,11 +12,15 @@ import numpy as np
 
 
 def real_array(value, name: str, shape: tuple) -> np.ndarray:
-    """A finite float64 array of exactly ``shape`` (``-1`` entries match any length)."""
+    """A finite float64 array of exactly ``shape`` (``-1`` entries match any length). Text, bytes
+    and bools are refused, though NumPy would convert them (``"1"`` to 1.0)."""
     try:
+        kind = np.asarray(value).dtype.kind
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as err:
         raise TypeError(f"{name} must be an array of real numbers ({err})") from None
+    if kind in "USb":
+        raise TypeError(f"{name} must be an array of real numbers, got {'bools' if kind == 'b' else 'text'}")
     if arr.ndim != len(shape) or any(want not in (-1, got) for want, got in zip(shape, arr.shape)):
         want = "(" + ", ".join("N" if s == -1 else str(s) for s in shape) + ")"
         raise ValueError(f"{name} must have shape {want}, got {arr.shape}")

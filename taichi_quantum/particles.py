@@ -26,9 +26,12 @@ class Particles:
         v = np.zeros_like(x) if velocities is None else _checks.real_array(velocities, "velocities", (k, dim))
         inv_m = None
         if masses is not None:
+            m = np.asarray(masses)
+            if m.dtype.kind not in "iuf":  # NumPy would turn "1" and True into 1.0
+                raise TypeError(f"masses must be a number or an array of numbers, got {type(masses).__name__}")
             try:
-                m = np.broadcast_to(np.asarray(masses, dtype=np.float64), (k,))
-            except (TypeError, ValueError):
+                m = np.broadcast_to(m.astype(np.float64), (k,))
+            except ValueError:
                 raise ValueError(f"masses must be a number or an array of shape ({k},)") from None
             if np.any(np.isnan(m)) or np.any(m <= 0):
                 raise ValueError("masses must be > 0 (math.inf for a fixed particle), got "
@@ -54,6 +57,9 @@ class Particles:
         if pos.ndim != 2:
             raise ValueError(f"positions must have shape (k, {self.state.dim}), got {pos.shape}")
         k = pos.shape[0]
+        for name, value in (("masses", masses), ("charges", charges)):
+            if value is None:  # None keeps a respawned particle's own; a new one has none to keep
+                raise TypeError(f"{name} of new particles must be a number or an array of shape ({k},), got None")
         x, v, inv_m, q = self._rows(k, positions, velocities, masses, charges)
         if self.count + k > self.state.capacity:
             raise ValueError(f"cannot add {k} particles: {self.count} of capacity {self.state.capacity} are used")
