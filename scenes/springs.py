@@ -10,6 +10,7 @@ import numpy as np
 
 import taichi_quantum as tq
 from taichi_quantum.builders import highest_frequency, sheet_positions, sheet_springs
+from taichi_quantum.integrators import REGISTRY
 
 from .app import Scene, step_damping
 from .cli import main
@@ -150,24 +151,13 @@ class Springs(Scene):
         """The largest stable z of the current integrator at the current damping.
 
         Damping multiplies the velocity by ``c = damping ** delta`` each tick, which changes some
-        bounds (docs/theory.md#damping-and-stability): semi-implicit Euler is stable for
-        ``z^2 <= 2 (1 + c)`` (docs/theory.md#damped-semi-implicit-euler), from 2 without damping
+        bounds; each integrator class gives its own (``damped_stability_limit``,
+        docs/theory.md#damping-and-stability): semi-implicit Euler's runs from 2 without damping
         down to ``sqrt(2)`` at damping 0, where each tick is gradient descent with step ``dt^2/m``
-        (docs/theory.md#damping-zero); leapfrog for ``c z^2 <= 2 (1 + c)``; explicit Euler for
-        ``z^2 <= (1 - c)/c`` and midpoint for ``z^4 <= 4 (1 - c)/c`` (c >= 1/2); Verlet and
-        Forest-Ruth keep their limits, and RK4 keeps its undamped 2.83 (damping raises it a little).
+        (docs/theory.md#damping-zero).
         """
-        name, limit = self.world.integrator, tq.STABILITY_LIMIT.get(self.world.integrator, math.inf)
         c = self.world.damping ** (self.world.delta or 0.0)
-        if name == "semi_implicit_euler":
-            return math.sqrt(2 * (1 + c))
-        if name == "leapfrog":
-            return math.sqrt(2 * (1 + c) / c) if c > 0 else math.inf
-        if name == "euler":
-            return math.sqrt((1 - c) / c) if c > 0 else math.inf
-        if name == "midpoint" and c >= 0.5:
-            return (4 * (1 - c) / c) ** 0.25
-        return limit
+        return REGISTRY[self.world.integrator].damped_stability_limit(c)
 
     def stable(self) -> bool:
         z = self.z()

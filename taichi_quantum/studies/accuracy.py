@@ -16,7 +16,7 @@ import time
 import numpy as np
 import taichi as ti
 
-from taichi_quantum.integrators import REGISTRY, forest_ruth
+from taichi_quantum.integrators import REGISTRY
 
 #: Errors used to fit the order: above the rounding floor (n steps add ~n eps each) and small enough
 #: to be in the asymptotic range.
@@ -32,12 +32,9 @@ def theory_order(integrator: str) -> int:
 
 
 def evals_per_tick(name: str, velocity_dependent: bool) -> int:
-    """Force evaluations per tick: the class's ``force_evals``, times ``VELOCITY_ITERATIONS`` for
-    Forest-Ruth under a velocity-dependent force (each of its kicks then iterates for the velocity)."""
-    evals = REGISTRY[name].force_evals
-    if velocity_dependent and name == forest_ruth.ForestRuth.name:
-        evals *= forest_ruth.VELOCITY_ITERATIONS
-    return evals
+    """Force evaluations per tick, as the integrator's class counts them (``evals_per_tick``: its
+    ``force_evals``, more for a scheme that iterates for the velocity under a velocity-dependent force)."""
+    return REGISTRY[name].evals_per_tick(velocity_dependent)
 
 
 def _error(world, exact: np.ndarray) -> float:
