@@ -44,6 +44,11 @@ BAD_PARTICLES = [
     (dict(positions=np.zeros((1, 2)), velocities=np.zeros((2, 2))), ValueError, "velocities"),
     (dict(positions=np.zeros((3, 2))), ValueError, "capacity"),
     (dict(positions=[["a", "b"]]), TypeError, "positions"),
+    (dict(positions=[["0", "1"]]), TypeError, "positions"),  # NumPy would read the text as numbers
+    (dict(positions=np.zeros((1, 2)), masses="1"), TypeError, "masses"),
+    (dict(positions=np.zeros((1, 2)), masses=True), TypeError, "masses"),
+    (dict(positions=np.zeros((1, 2)), masses=None), TypeError, "masses"),  # crashed after the check
+    (dict(positions=np.zeros((1, 2)), charges=None), TypeError, "charges"),
     (dict(positions=np.zeros((1, 2)), charges=math.nan), ValueError, "charges"),
     (dict(positions=np.zeros((1, 2)), velocities=np.ones((1, 2)), masses=math.inf), ValueError, "fixed"),
 ]
