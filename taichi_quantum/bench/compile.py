@@ -19,6 +19,9 @@ import sys
 import tempfile
 import time
 
+import taichi_quantum as tq
+from taichi_quantum.builders import every_generator_world
+
 from .harness import Result
 
 RUN_TICKS = 10
@@ -32,9 +35,6 @@ def _timed(fn) -> float:
 
 def probe(precision: str = "f32") -> dict:
     """The three times (s) in this process (see the module docstring)."""
-    import taichi_quantum as tq  # noqa: PLC0415 (the child process's own set-up)
-    from taichi_quantum.builders import every_generator_world  # noqa: PLC0415
-
     tq.init(arch="cpu", precision=precision)
     times = {}
 
