@@ -1,12 +1,14 @@
 """The scene interface and the frame loop the three scenes share: :class:`Options` (what a scene is
 built from), :class:`Scene` (the base a scene subclasses), :class:`App` (input, common controls,
-simulate, paint, draw, HUD, export, stats) and :func:`write_outputs` (the off-screen stats CSV,
-summary JSON and, with ``--gif``, the clip).
+simulate, energy, paint, draw, HUD, export, stats) and :func:`write_outputs` (the off-screen stats
+CSV, summary JSON and, with ``--gif``, the clip).
 
 A scene subclasses :class:`Scene`: it builds its world, turns input into generator parameters and
-says what to draw. Data flows one way: input -> scene -> world -> :class:`~scenes.render.Painter`
+says what to draw and which world rectangle must be seen (``content``: the view is fitted to show
+it beside the HUD). Data flows one way: input -> scene -> world -> :class:`~scenes.render.Painter`
 (one kernel that maps the world's render field to screen positions and colours) -> renderer.
-Imports go down only: ``scenes.input``, ``scenes.clip`` and ``scenes.render`` below, ``scenes.cli`` above.
+Imports go down only: ``scenes.input``, ``scenes.clip``, ``scenes.panel``, ``scenes.pacing`` and
+``scenes.render`` below, ``scenes.cli`` above.
 """
 import csv
 import json
@@ -15,7 +17,6 @@ import os
 import sys
 import textwrap
 import time
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,6 +26,8 @@ from taichi_quantum.builders import TICK
 
 from .clip import Clip
 from .input import InputState, ScriptedInput
+from .pacing import EnergyMeter, FramePacer, Recent, age_text, finite
+from .panel import free_area
 from .render import COLOUR_KIND, Painter, View
 
 _STARTED = time.perf_counter()  # start-to-first-frame is measured from the import of the scenes' app
@@ -36,7 +39,6 @@ OFFSCREEN_FRAME_DT = 1 / 60  # off screen every frame advances the clock by this
 #: stall) is simulated as this long; with a fixed delta the world's tick cap bounds a frame's work
 #: and counts what it drops in ``world.dropped_time``.
 MAX_FRAME_DT = 0.25
-RATIO_WINDOW_S = 1.0  # the simulated / real time ratio is measured over the last second of frames
 SLOW_MOTION_BELOW = 0.95  # the HUD says "slow motion" below this simulated / real time ratio
 
 COMMON_CONTROLS = (
@@ -85,6 +87,9 @@ class Scene:
     view_center = (0.0, 0.0)
     view_height = 2.0
     background = (0.04, 0.04, 0.07)
+    #: The world rectangle the view must show, (centre, (width, height)) in m; default: the view of
+    #: ``view_center`` / ``view_height`` at ``default_size``. The view is fitted to show it beside the HUD.
+    content = None
     energy_meaningful = True
     explosion_check = True  # particles EXPLODED_VIEWS view sizes away count as a divergence
     #: The world's cap on the ticks of one frame: 12 ticks of 1/240 s keep real time down to 20 frames/s;
@@ -97,7 +102,10 @@ class Scene:
     def __init__(self, options: Options):
         self.options = options
         self.rng = np.random.default_rng(options.seed)
-        self.view = View(self.view_center, self.view_height, options.size)
+        if self.content is None:
+            w, h = self.default_size
+            self.content = (tuple(self.view_center), (self.view_height * w / h, self.view_height))
+        self.view = View.fit(*self.content, options.size)
         self.world: tq.World | None = None
         self.painter: Painter | None = None
         self.build()
@@ -130,10 +138,14 @@ class Scene:
     def draw(self, renderer) -> None:
         raise NotImplementedError
 
-    def resize(self, size) -> None:
-        """The window was resized: the view keeps its centre and height and widens or narrows with
-        the window, so circles stay round."""
-        self.view = View(self.view_center, self.view_height, size)
+    def fit(self, size, free=None) -> None:
+        """Fit the view to the window of ``size`` (after a resize, or a move of the HUD): ``content``
+        as large as it fits in the ``free`` part of it (x, y, w, h px from the bottom-left), circles round."""
+        self.view = View.fit(*self.content, size, free)
+
+    @property
+    def aspect(self) -> float:
+        return self.content[1][0] / self.content[1][1]
 
     def time_scale(self) -> float:
         """Simulated seconds per clock second the scene asks for (1: real time; the springs slow an
@@ -141,8 +153,12 @@ class Scene:
         return 1.0
 
     def energy_every_frame(self) -> bool:
-        """Whether a window's HUD should update the energy every frame (default every 10th)."""
+        """Whether a window's HUD should measure the energy every frame (to watch it grow)."""
         return False
+
+    def energy_meter(self) -> EnergyMeter:
+        """What measures the HUD's energy (the world's ``energy()`` when due, by default)."""
+        return EnergyMeter()
 
     def divergence_alert(self, what: str, tick: int, time_s: float) -> str:
         """The on-screen alert after a divergence: ``what`` was found at ``tick`` (``time_s`` s)."""
@@ -153,12 +169,13 @@ class Scene:
         """One line for stderr off screen (the same figures as the alert)."""
         return f"simulation diverged at tick {tick} (t = {time_s:.6g} s): {what}"
 
-    def hud(self, compact: bool = False) -> list:
-        """Scene-specific HUD lines; compact: leave out what the widgets show (GGUI window)."""
+    def hud(self, compact: bool = False, running: bool = True) -> list:
+        """Scene-specific HUD lines; compact: leave out what the widgets show (GGUI window);
+        running: the world is being simulated (not paused, not stopped by a divergence)."""
         return []
 
     def widgets(self, ui) -> None:
-        """Scene-specific GGUI widgets (``ui`` is a GGUI sub-window)."""
+        """Scene-specific GGUI widgets (``ui`` is a :class:`~scenes.panel.PanelUI`)."""
 
     def stats(self) -> dict:
         """Scene-specific per-frame stats columns (same keys every frame)."""
@@ -173,19 +190,19 @@ class Scene:
 
 # -- the frame loop --------------------------------------------------------------------------------
 class App:
-    """The frame loop: input, common controls, simulate, paint, draw, HUD, export, stats."""
+    """The frame loop: input, common controls, simulate, energy, paint, draw, HUD, export, stats."""
 
     def __init__(self, scene: Scene, renderer, args, script: ScriptedInput | None):
         self.scene, self.renderer, self.args, self.script = scene, renderer, args, script
         self.world = scene.world
         self.delta = scene.world.delta
+        self.cap = scene.world.max_ticks_per_frame  # the scene's own cap; a window frame may run fewer
         self.paused = False
         self.show_hud = not args.no_hud
         self.alert: str | None = None  # the divergence message shown on screen
         self.diverged_message = ""
-        self.fps = 0.0
+        self.fps = 0.0  # frames drawn per second, the last second
         self.ticks = 0
-        self.energy = None
         self.frame = 0
         self.resets = 0  # r presses (and reset buttons) so far
         self.notice: str | None = None  # a passing message on screen (compiling, screenshot saved)
@@ -193,14 +210,23 @@ class App:
         self._compiled = {scene.world.integrator}  # integrators this process has run (compiled)
         self.frame_dt = OFFSCREEN_FRAME_DT  # the clock time of the current frame (s)
         self.sim_dt = OFFSCREEN_FRAME_DT  # the simulated time the current frame advanced (s)
-        self.sim_ratio = 1.0  # simulated seconds per real second over the last RATIO_WINDOW_S (HUD, stats)
-        self._marks = deque()  # (clock s, world.time s) after each simulated frame, for sim_ratio
+        self.sim_ratio = 1.0  # simulated seconds per clock second over the last second (HUD, stats)
+        self.recent = Recent()
+        self.pacer = FramePacer(self.cap)
+        self.meter = scene.energy_meter()
         self._clock = 0.0  # off screen the frames' clock (OFFSCREEN_FRAME_DT each), in a window unused
+        self._layout = None  # the (window size, HUD rectangle) the scene's view was fitted to
         self.repaint = True  # the world changed since the painter last looked at it
         self.first_frame_s = None
+        self.hud_text: list = []  # the HUD's lines as last drawn (stats)
+        self.energy_ms = 0.0  # what the energy meter took this frame
         self.rows = []
         self._stats_file = None
         self.clip = Clip(args.gif) if getattr(args, "gif", None) and args.offscreen else None  # --gif
+
+    @property
+    def energy(self) -> dict | None:
+        return self.meter.value
 
     # -- controls ----------------------------------------------------------------------------------
     def toggle_interpolation(self) -> None:
@@ -210,6 +236,7 @@ class App:
         self.scene.reset()
         self.resets += 1
         self.alert = None
+        self.meter.forget()
         self.repaint = True
 
     def common_keys(self, inp: InputState) -> bool:
@@ -233,12 +260,12 @@ class App:
         gravity = ui.checkbox("gravity (g)", self.world.gravity_enabled)
         if gravity != self.world.gravity_enabled:
             self.world.gravity_enabled = gravity
-        fixed = ui.checkbox("fixed delta + interpolation (i)", self.world.delta is not None)
+        fixed = ui.checkbox("fixed delta + interpolation (i)", self.world.delta is not None, short="fixed delta (i)")
         if fixed != (self.world.delta is not None):
             self.toggle_interpolation()
-        if ui.button("resume (space)" if self.paused else "pause (space)"):
+        if ui.button("resume (space)" if self.paused else "pause (space)", rare=True):
             self.paused = not self.paused
-        if ui.button("reset (r)"):
+        if ui.button("reset (r)", rare=True):
             self.reset()
         self.scene.widgets(ui)
 
@@ -247,28 +274,46 @@ class App:
         """The HUD has widgets (a GGUI window): its text leaves out what they show."""
         return not self.args.offscreen and self.renderer.name == "ggui"
 
+    @property
+    def running(self) -> bool:
+        """The world is simulated this frame (not paused, not stopped by a divergence)."""
+        return not self.paused and self.alert is None
+
     def hud_lines(self) -> list:
-        """The HUD text. Off screen (PNG frames) it gives the simulated time and the frame, not the
-        wall clock, and no key legend; in a GGUI window the widgets show the toggles."""
-        w, compact = self.world, self.compact
-        delta = f"delta {w.delta * 1e3:.3g} ms" if w.delta is not None else "all-frame mode"
+        """The HUD text, every figure of this frame: paused, the time stands and no tick runs;
+        stopped by a divergence, so does everything that follows the simulation. Off screen (PNG
+        frames) it gives the simulated time and the frame, not the wall clock, and no key legend; in
+        a GGUI window the widgets show the toggles."""
+        w, compact, off = self.world, self.compact, self.args.offscreen
+        state = "paused" if self.paused else "stopped" if self.alert else f"{self.ticks} ticks/frame"
         lines = [] if compact else [self.scene.title]
-        if self.args.offscreen:
-            lines.append(f"t = {w.time:.3f} s   frame {self.frame}   {self.ticks} ticks/frame")
-        else:
-            lines.append(f"{self.fps:5.1f} fps   {self.ticks} ticks/frame")
-        if not self.args.offscreen or self.sim_ratio < SLOW_MOTION_BELOW:
-            lines.append(self.time_line())
-        lines += [f"{w.count:,} particles   {delta}", f"integrator {w.integrator}"]
+        lines.append(f"t = {w.time:.3f} s, frame {self.frame}" if off else f"{self.fps:.1f} frames/s, {state}")
+        if off:
+            lines.append(state)
+        if not off or self.sim_ratio < SLOW_MOTION_BELOW or not self.running:
+            lines += self.time_lines()
+        delta = f"delta {w.delta * 1e3:.3g} ms" if w.delta is not None else "all-frame mode"
+        lines += [f"{w.count:,} particles, {delta}", f"integrator {w.integrator}"]
         if not compact:
             lines.append(f"gravity {'on' if w.gravity_enabled else 'off'}, "
-                         f"{'interpolated' if w.delta is not None else 'no interpolation'}")
-        if self.energy is not None:
-            lines.append(f"energy {self.energy['total']:.5g} J (kinetic {self.energy['kinetic']:.4g})")
-        lines += self.scene.hud(compact)
+                         f"{'interpolated' if w.delta is not None else 'step = frame'}")
+        lines += self.energy_lines()
+        lines += self.scene.hud(compact, self.running)
         if self.paused:
             lines.append("PAUSED (space)")
         return lines
+
+    def energy_lines(self) -> list:
+        m = self.meter
+        if not self.scene.energy_meaningful or self.alert:
+            return []
+        if m.value is None:
+            return [] if self.args.offscreen else \
+                ["energy: one measurement takes {:.0f} ms, not measured".format(m.cost_s * 1e3) if m.skipped
+                 else "energy: measuring ..."]
+        e = m.value
+        return [f"energy {e['total']:.5g} J ({age_text(m, time.perf_counter(), self.args.offscreen)})",
+                f"  kinetic {e['kinetic']:.4g} J"]
 
     def say(self, message: str, seconds: float = 4.0) -> None:
         """Show a notice (yellow, top right) for ``seconds`` (inf: until cleared)."""
@@ -279,21 +324,30 @@ class App:
         delta = self.world.delta or self.delta
         return round(self.world.dropped_time / delta) if delta else 0
 
-    def time_line(self) -> str:
-        """The HUD's honest clock: real time, or the slow-motion factor and the ticks dropped."""
-        if self.sim_ratio < SLOW_MOTION_BELOW:
-            return f"slow motion x{self.sim_ratio:.2f}, {self.dropped_ticks():,} ticks dropped"
-        return f"real time (simulated / real x{self.sim_ratio:.2f})"
+    def dropped_rate(self) -> float:
+        """Ticks dropped per second of the clock, over the last second."""
+        delta = self.world.delta or self.delta
+        return self.recent.dropped_per_s / delta if delta else 0.0
 
-    def measure_ratio(self, clock: float) -> None:
-        """Update ``sim_ratio``: simulated seconds (``world.time``) over clock seconds (wall time in a
-        window, the frames' clock off screen) across the frames of the last ``RATIO_WINDOW_S``."""
-        marks = self._marks
-        marks.append((clock, self.world.time))
-        while len(marks) > 2 and clock - marks[1][0] >= RATIO_WINDOW_S:
-            marks.popleft()
-        if len(marks) >= 2 and clock > marks[0][0]:
-            self.sim_ratio = (marks[-1][1] - marks[0][1]) / (clock - marks[0][0])
+    def time_lines(self) -> list:
+        """The HUD's honest clock: paused, stopped, real time, or the slow-motion factor with the
+        ticks dropped per second lately and what drops them (the scene's tick cap, or the wall-time
+        budget of a window frame)."""
+        if self.paused:
+            return ["paused: no time passes"]
+        if self.alert:
+            return ["stopped: the simulation diverged"]
+        if self.sim_ratio >= SLOW_MOTION_BELOW:
+            return [f"real time (simulated / real x{self.sim_ratio:.2f})"]
+        lines = [f"slow motion x{self.sim_ratio:.2f} (simulated / real)"]
+        rate = self.dropped_rate()
+        if rate > 0:
+            tick = self.pacer.tick_s
+            budget = not self.args.offscreen and self.world.max_ticks_per_frame < self.cap and tick
+            why = (f"{self.world.max_ticks_per_frame} of {tick * 1e3:.0f} ms fit a frame" if budget
+                   else f"cap {self.world.max_ticks_per_frame}/frame")
+            lines.append(f"{rate:,.0f} ticks/s dropped ({why})")
+        return lines
 
     # -- one frame ---------------------------------------------------------------------------------
     def read_input(self) -> InputState:
@@ -309,6 +363,19 @@ class App:
         """The pointer is on a panel drawn last frame (its clicks belong to the widgets)."""
         return not self.args.offscreen and self.renderer.over_panel(pointer)
 
+    def fit_view(self) -> None:
+        """Fit the scene's view to the window beside the HUD, whenever the window's size or the
+        HUD's place changed (a resize, a move let go, a collapse, h); not while the panel is dragged."""
+        if self.renderer.dragging:
+            return
+        size = tuple(self.renderer.size)
+        rect = tuple(self.renderer.hud_rect()) if self.show_hud else None
+        if (size, rect) != self._layout:
+            self._layout = (size, rect)
+            self.args.size = size
+            self.scene.fit(size, free_area(size, rect, self.scene.aspect))
+            self.repaint = True
+
     def simulate(self, frame_dt: float) -> float:
         start = time.perf_counter()
         try:
@@ -317,19 +384,18 @@ class App:
             self.scene.after_simulate()
         except tq.SimulationDiverged as err:
             self.diverged(f"{err.cause}", err.tick, err.time)
-        return (time.perf_counter() - start) * 1e3
+        return time.perf_counter() - start
 
-    def check_energy(self, saving: bool) -> None:
-        """Energy for the HUD and stats: on written frames off screen, every 10th frame in a window
-        (an O(N^2) kernel for the charges)."""
-        if not self.scene.energy_meaningful or self.alert:
-            self.energy = None
+    def measure_energy(self, saving: bool) -> None:
+        """The HUD's energy, when its meter says so (see :class:`~scenes.pacing.EnergyMeter`)."""
+        self.energy_ms = 0.0
+        if not self.scene.energy_meaningful or self.alert or (self.paused and self.meter.value is not None):
             return
-        every = self.frame % 10 == 0 or self.energy is None or self.scene.energy_every_frame()
-        if not (saving if self.args.offscreen else every):
-            return
-        self.energy = self.world.energy()
-        if not math.isfinite(self.energy["total"]):
+        self.meter.every_frame = self.scene.energy_every_frame()
+        start = time.perf_counter()
+        fresh = self.meter.update(self.world, saving, self.args.offscreen)
+        self.energy_ms = (time.perf_counter() - start) * 1e3
+        if fresh and not finite(self.meter.value):
             self.diverged("the energy is not finite", self.world.ticks, self.world.tick_time)
 
     def diverged(self, what: str, tick: int, time_s: float) -> None:
@@ -343,7 +409,6 @@ class App:
         if "p" in inp.pressed:
             path = os.path.join(a.out, f"{self.scene.name}_screenshot_{self.frame:05d}.png")
             print(f"screenshot: {path}")
-            self.say(f"screenshot saved: {os.path.abspath(path)}")
             return path
         if a.offscreen and self.frame % a.every == 0:
             return os.path.join(a.out, f"{self.scene.name}_{self.frame:05d}.png")
@@ -355,15 +420,13 @@ class App:
         os.makedirs(a.out, exist_ok=True)
         last = time.perf_counter()
         while a.frames is None or self.frame < a.frames:
+            start = time.perf_counter()
             if not a.offscreen and not self.renderer.running:
                 break
             inp = self.read_input()
             if not self.common_keys(inp):
                 break
-            if not a.offscreen and tuple(self.renderer.size) != tuple(self.args.size):
-                self.args.size = tuple(self.renderer.size)  # the window was resized
-                self.scene.resize(self.args.size)
-                self.repaint = True
+            self.fit_view()
             pointer = self.scene.view.to_world(inp.pointer)
             self.scene.handle(inp, pointer, self.over_hud(inp.pointer))
             if self.scene.reset_requested:
@@ -377,39 +440,54 @@ class App:
             if self.world.delta is None:
                 frame_dt = min(frame_dt, MAX_FRAME_DT)
             self.frame_dt = frame_dt
-            sim_ms = 0.0
+            sim_s, warm = 0.0, self.frame > 0
             path = self.frame_path(inp)
             self._clock += OFFSCREEN_FRAME_DT
+            clock = self._clock if a.offscreen else now
             if self.notice is not None and time.perf_counter() > self._notice_until:
                 self.notice = None
             fresh = self.world.integrator not in self._compiled and not a.offscreen
-            if fresh and self._notice_until != math.inf and not self.paused and self.alert is None:
+            self.ticks = 0
+            if fresh and self._notice_until != math.inf and self.running:
                 # the first tick of an integrator compiles its kernels (seconds): say so first
                 self.say(f"compiling {self.world.integrator} (first use, a few seconds) ...", math.inf)
-            elif not self.paused and self.alert is None:
+            elif self.running:
+                warm = warm and not fresh
                 self._compiled.add(self.world.integrator)
                 if self._notice_until == math.inf:
                     self._notice_until = 0.0  # the compile notice goes after this frame's work
+                if self.frame == 0 and not a.offscreen:
+                    self.renderer.splash(self.scene.title, [
+                        f"compiling the {self.world.integrator} tick and the drawing kernels ...",
+                        "(a cold start takes seconds; later runs load them from Taichi's cache)"])
+                if not a.offscreen:
+                    self.world.max_ticks_per_frame = self.pacer.allowed()  # the wall-time bound
                 before = self.world.time
-                sim_ms = self.simulate(frame_dt)
+                sim_s = self.simulate(frame_dt)
                 self.sim_dt = self.world.time - before if self.world.time > before else frame_dt
-                self.measure_ratio(self._clock if a.offscreen else now)
-                self.check_energy(path is not None)
+                self.recent.simulated(clock, self.world.time, self.world.dropped_time)
                 self.repaint = True
             else:
-                self._marks.clear()  # paused time is neither simulated nor slow motion
+                self.recent.pause()  # paused time is neither simulated nor slow motion
+            if self.running and self.recent.ratio is not None:
+                self.sim_ratio = self.recent.ratio
+            self.measure_energy(path is not None)
             self.paint()
             draw_start = time.perf_counter()
             if path is not None or not a.offscreen:
                 self.draw(path)
             draw_ms = (time.perf_counter() - draw_start) * 1e3
+            if "p" in inp.pressed:  # after the frame was saved: the screenshot shows what was on screen
+                self.say(f"screenshot saved: {os.path.abspath(path)}")
             if path is not None and self.clip is not None:
                 self.clip.offer(path, self.world.time)  # the time the HUD shows on this frame
             if path is not None and self.first_frame_s is None:
                 self.first_frame_s = time.perf_counter() - _STARTED
-            if self.frame > 0:
-                self.fps = 1.0 / wall_dt if self.fps == 0 else 0.9 * self.fps + 0.1 / max(wall_dt, 1e-6)
-            self.record(path, sim_ms, draw_ms, wall_dt)
+            self.recent.frame(clock)
+            self.fps = self.recent.fps
+            if warm and not a.offscreen:
+                self.pacer.record(self.ticks, sim_s, time.perf_counter() - start)
+            self.record(path, sim_s * 1e3, draw_ms, wall_dt)
             self.frame += 1
             if self.alert is not None and a.offscreen:
                 print(f"{self.scene.name}: {self.diverged_message}", file=sys.stderr)
@@ -433,23 +511,31 @@ class App:
         r = self.renderer
         r.begin(self.scene.background)
         self.scene.draw(r)  # after a divergence: the last frame the painter kept
+        self.hud_text = self.hud_lines() if self.show_hud else []
         if self.show_hud or self.alert or self.notice:
-            r.hud(self.hud_lines() if self.show_hud else [], self.alert,
-                  self.common_widgets if self.show_hud else None, notice=self.notice, title=self.scene.title)
+            r.hud(self.hud_text, self.alert, self.common_widgets if self.show_hud else None, notice=self.notice,
+                  title=self.scene.title)
         r.end(path)
 
     def record(self, path, sim_ms, draw_ms, wall_dt) -> None:
-        w = self.world
-        e = (self.energy or {}) if (path or not self.args.offscreen) else {}
+        w, m = self.world, self.meter
+        e = m.value or {}
         row = {"frame": self.frame, "time": round(w.time, 9), "tick_time": round(w.tick_time, 9),
-               "ticks": self.ticks if not self.paused else 0, "total_ticks": w.ticks, "count": w.count,
+               "ticks": self.ticks, "total_ticks": w.ticks, "count": w.count,
                "kinetic": e.get("kinetic", ""), "potential": e.get("potential", ""), "energy": e.get("total", ""),
-               "dropped_time": round(w.dropped_time, 9), "sim_ratio": round(self.sim_ratio, 4),
-               "sim_ms": round(sim_ms, 3), "draw_ms": round(draw_ms, 3), "wall_ms": round(wall_dt * 1e3, 3),
-               "gravity": int(w.gravity_enabled), "interpolated": int(w.delta is not None),
+               "energy_t": round(m.at, 9) if m.at is not None else "",
+               "dropped_time": round(w.dropped_time, 9), "dropped_per_s": round(self.dropped_rate(), 3),
+               "sim_ratio": round(self.sim_ratio, 4), "tick_cap": w.max_ticks_per_frame,
+               "sim_ms": round(sim_ms, 3), "energy_ms": round(self.energy_ms, 3), "draw_ms": round(draw_ms, 3), "wall_ms": round(wall_dt * 1e3, 3),
+               "fps": round(self.fps, 3), "gravity": int(w.gravity_enabled), "interpolated": int(w.delta is not None),
                "paused": int(self.paused), "diverged": int(self.alert is not None),
                "hud": int(self.show_hud), "resets": self.resets, "notice": self.notice or "",
                "image": os.path.basename(path) if path else ""}
+        row.update(self.scene.view.figures())
+        fit = getattr(self.renderer, "fit", {})
+        row.update({key: fit.get(key, "") for key in ("panel_w", "panel_h", "text_over", "label_over",
+                                                       "message_over", "folded")})
+        row["hud_text"] = " | ".join(self.hud_text)
         row.update(self.scene.stats())
         if self.args.offscreen:  # a window may run for hours: its rows go only to --log
             self.rows.append(row)
@@ -475,6 +561,8 @@ class App:
                 "dropped_time": self.world.dropped_time,
                 "sim_ratio": self.world.time / self._clock if self.args.offscreen and self._clock else None,
                 "fps": (1e3 * len(walls) / sum(walls)) if walls and sum(walls) > 0 else None,
+                "wall_ms_median": float(np.median(walls)) if walls else None,
+                "wall_ms_max": float(np.max(walls)) if walls else None,
                 "sim_ms_mean": float(np.mean([r["sim_ms"] for r in self.rows])) if self.rows else None,
                 "draw_ms_mean": float(np.mean([r["draw_ms"] for r in self.rows if r["image"]] or [0.0]))}
 
@@ -492,4 +580,3 @@ def write_outputs(app: App) -> dict:
     with open(os.path.join(out, f"{name}_summary.json"), "w") as fh:
         json.dump(summary, fh, indent=2)
     return summary
-

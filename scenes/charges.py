@@ -1,15 +1,89 @@
 """Scene 2, charges (``python -m scenes.charges``): two kinds of particles with opposite charges,
 pairwise (softened Coulomb) magnetism between all of them, and the mouse pointer as a fixed charge
 that the user charges positive (left button, +), negative (right button, -) or uncharges (middle
-button, 0). Damping lets the system settle; walls at the window border keep the particles in view.
+button, 0). Damping lets the system settle; walls at the border of a square box keep the particles
+in view (the box stays put when the window is resized or the HUD moves).
+
+The HUD's energy sums all pairs, which costs far more than a tick (the world's ``energy()`` took
+2.2 s at 8,000 charges, a tick 45 ms): :class:`PairEnergy` measures it a share of the pairs per
+frame from a snapshot of the state, so no frame stalls, and the HUD says how old it is.
 """
+import math
+
 import numpy as np
+import taichi as ti
 
 import taichi_quantum as tq
 
 from .app import Scene, step_damping
 from .cli import main
+from .pacing import ChunkedEnergy
 from .render import Painter
+
+
+@ti.kernel
+def _pair_rows(x: ti.types.ndarray(dtype=ti.f64, ndim=2), q: ti.types.ndarray(dtype=ti.f64, ndim=1),
+               first: ti.i32, last: ti.i32, root_eps: ti.f64, out: ti.types.ndarray(dtype=ti.f64, ndim=1)):
+    """``out[i - first] = q_i sum_(j > i) q_j u(|x_i - x_j|)`` for the rows ``first <= i < last``, with
+    the softened Coulomb potential per unit ``k q q`` of ``tq.Magnetism``:
+    ``u(r) = atan(sqrt(eps) / r) / sqrt(eps)`` (``= (pi/2 - atan(r / sqrt(eps))) / sqrt(eps)``; 1/r for eps 0).
+    Each row sums serially in f64, so the result has the same bits on every run."""
+    n = x.shape[0]
+    for i in range(first, last):
+        acc = ti.f64(0.0)
+        for j in range(i + 1, n):
+            dx, dy = x[i, 0] - x[j, 0], x[i, 1] - x[j, 1]
+            r = ti.sqrt(dx * dx + dy * dy)
+            u = ti.f64(0.0)
+            if root_eps > 0:
+                u = ti.atan2(root_eps, r) / root_eps
+            elif r > 0:
+                u = 1.0 / r
+            acc += q[j] * u
+        out[i - first] = q[i] * acc
+
+
+class PairEnergy(ChunkedEnergy):
+    """The charges' energy spread over frames (see :class:`~scenes.pacing.ChunkedEnergy`): kinetic,
+    the pointer's and gravity's potential at the snapshot, the pairs' a share of rows per frame."""
+
+    def __init__(self, scene):
+        super().__init__()
+        self.scene = scene
+
+    def snapshot(self, world) -> int:
+        x, v, m, q = world.positions(), world.velocities(), world.masses(), world.charges()
+        self._x, self._q = np.ascontiguousarray(x, np.float64), np.ascontiguousarray(q, np.float64)
+        self._out = np.zeros(len(x))
+        pairs, pointer = self.scene.pairs, self.scene.pointer
+        self._k, self._root_eps = float(pairs.k), math.sqrt(float(pairs.eps))
+        self._row, self._sum = 0, 0.0
+        kinetic = math.fsum((0.5 * m * np.einsum("ij,ij->i", v, v)).tolist())
+        r = np.linalg.norm(self._x - np.asarray(pointer.position, np.float64), axis=1)
+        kq, root = float(pointer.k) * float(pointer.charge), math.sqrt(float(pointer.eps))
+        u = np.arctan2(root, r) / root if root > 0 else np.where(r > 0, 1.0 / np.where(r > 0, r, 1.0), 0.0)
+        potential = math.fsum((kq * self._q * u).tolist())
+        if world.gravity_enabled:
+            potential -= math.fsum((m * (self._x @ np.asarray(world.gravity, np.float64))).tolist())
+        self._fixed = (kinetic, potential)
+        n = len(x)
+        self._pairs_before = np.concatenate([[0], np.cumsum(np.arange(n - 1, -1, -1))])  # pairs before row i
+        return int(self._pairs_before[-1])
+
+    def advance(self, start: int, budget: int) -> int:
+        n = len(self._x)
+        first = self._row
+        last = int(np.searchsorted(self._pairs_before, self._pairs_before[first] + budget, side="left"))
+        last = min(n, max(first + 1, last))
+        _pair_rows(self._x, self._q, first, last, self._root_eps, self._out)
+        self._sum += math.fsum(self._out[:last - first].tolist())
+        self._row = last
+        return int(self._pairs_before[last])
+
+    def finish(self) -> dict:
+        kinetic, potential = self._fixed
+        potential += self._k * self._sum
+        return {"kinetic": kinetic, "potential": potential, "total": kinetic + potential}
 
 
 class Charges(Scene):
@@ -22,16 +96,16 @@ class Charges(Scene):
         ("LMB, z or +", "charge the pointer positive"),
         ("RMB, x or -", "charge the pointer negative"),
         ("MMB, c or 0", "uncharge the pointer"),
-        ("w", "walls at the window border on / off"),
+        ("w", "walls at the box's border on / off"),
         ("left / right or , / .", "damping: keep less / more velocity per second"),
     )
     default_integrator = "semi_implicit_euler"
     default_particles = 2000
     particles_help = "number of charged particles, half of each sign"
-    default_size = (700, 700)  # fits a 768-px laptop screen with its title bar
+    default_size = (1050, 700)  # the box beside the HUD; fits a 768-px laptop screen with its title bar
     default_delta = 1 / 60
-    view_center = (0.0, 0.0)
-    view_height = 2.0
+    box = ((-1.0, -1.0), (1.0, 1.0))  # the walls (m)
+    content = ((0.0, 0.0), (2.06, 2.06))  # the box and a margin
     background = (0.03, 0.03, 0.06)
     script = {"pointer": [[0, 0.5, 0.5], [30, 0.3, 0.6], [70, 0.7, 0.4], [110, 0.4, 0.3], [160, 0.6, 0.7]],
               "hold": [["LMB", 5, 7], ["RMB", 60, 62]], "keys": [[110, "c"], [125, "z"]]}
@@ -48,14 +122,20 @@ class Charges(Scene):
         self.world = tq.World(capacity=n, dim=2, integrator=self.options.integrator, delta=self.options.delta,
                               gravity_enabled=False, damping=self.default_damping, check_every=4,
                               max_ticks_per_frame=self.max_ticks_per_frame)
-        half = self.view.width / 2, self.view.height / 2
-        self.x0 = self.rng.uniform(-0.9, 0.9, (n, 2)) * np.array(half) + np.array(self.view_center)
+        # the energy criterion of the divergence check needs a reference energy, an all-pairs sum at
+        # the first tick (2.2 s at 8,000 charges): the walls and the softening keep this scene finite,
+        # and the finiteness and explosion checks remain
+        self.world.energy_growth_limit = math.inf
+        low, high = np.array(self.box)
+        self.x0 = (low + high) / 2 + self.rng.uniform(-0.9, 0.9, (n, 2)) * (high - low) / 2
         self.q = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
         self.ids = self.world.add_particles(self.x0, charges=self.q)
         self.pairs = self.world.add(tq.Magnetism(self.ids, k=self.k_pair, eps=self.eps_pair))
-        self.pointer = self.world.add(tq.FixedMagnetism(self.ids, position=self.view_center, charge=0.0,
+        self.pointer = self.world.add(tq.FixedMagnetism(self.ids, position=self.content[0], charge=0.0,
                                                         k=self.k_pointer, eps=self.eps_pointer))
         self.painter = Painter(n, palette=[(1.0, 0.42, 0.25), (0.3, 0.7, 1.0)], kinds=np.where(self.q > 0, 0, 1))
+        self.outline = Painter(4, palette=[(1.0, 1.0, 1.0)], lines=[[0, 1], [1, 2], [2, 3], [3, 0]])
+        self.place_outline()
         self.strength = self.default_pointer_charge
         self.sign = 0  # pointer charge = sign * strength
         self.walls = True
@@ -86,11 +166,22 @@ class Charges(Scene):
         if self.walls:
             self.bounce()
 
+    def energy_meter(self) -> PairEnergy:
+        return PairEnergy(self)
+
+    def place_outline(self) -> None:
+        (x0, y0), (x1, y1) = self.box
+        self.outline.place(self.view.to_screen([(x0, y0), (x1, y0), (x1, y1), (x0, y1)]))
+
+    def fit(self, size, free=None) -> None:
+        super().fit(size, free)
+        self.place_outline()
+
     def bounce(self) -> None:
-        """Reflect the particles that crossed the window border back inside (a scene-level wall,
+        """Reflect the particles that crossed the box's border back inside (a scene-level wall,
         applied once per frame through respawn, so the engine needs no wall generator)."""
         x = self.world.positions()
-        low, high = self.view.origin, self.view.origin + np.array([self.view.width, self.view.height])
+        low, high = np.array(self.box)
         out = np.any((x < low) | (x > high), axis=1)
         if not out.any():
             return
@@ -109,6 +200,8 @@ class Charges(Scene):
         return super().paint(frame_dt)
 
     def draw(self, renderer) -> None:
+        if self.walls:
+            renderer.lines(self.outline, (0.22, 0.24, 0.34), 1.5)
         renderer.circles(self.painter, self.world.count, self.radius_px)
         renderer.marker(self.painter, 9.0)
 
@@ -116,7 +209,7 @@ class Charges(Scene):
         q = self.pointer.charge
         return "uncharged" if q == 0 else f"{'+' if q > 0 else '-'}{abs(q):g} C"
 
-    def hud(self, compact: bool = False) -> list:
+    def hud(self, compact: bool = False, running: bool = True) -> list:
         lines = [f"pointer charge {self.pointer_label()}", "orange +1 C, blue -1 C"]
         if compact:
             return lines
@@ -124,17 +217,21 @@ class Charges(Scene):
                         f"walls {'on' if self.walls else 'off'}"]
 
     def widgets(self, ui) -> None:
-        strength = ui.slider_float("pointer |q|", self.strength, 0.0, 100.0)
+        strength = ui.slider_float("pointer |q|", self.strength, 0.0, 100.0, short="|q|")
         if strength != self.strength:
             self.strength = strength
             self.set_sign(self.sign)
-        damping = round(ui.slider_float("damping kept/s", self.world.damping, 0.0, 1.0), 3)
+        damping = round(ui.slider_float("damping kept/s", self.world.damping, 0.0, 1.0, short="damping"), 3)
         if damping != round(self.world.damping, 3):  # the slider's ends are exactly 0 and 1
             self.world.damping = damping
         self.walls = ui.checkbox("walls (w)", self.walls)
         for label, sign in (("pointer + (LMB)", 1), ("pointer - (RMB)", -1), ("uncharge (MMB)", 0)):
-            if ui.button(label):
+            if ui.button(label, rare=sign != 0):  # small windows fold + and - (the mouse buttons do them)
                 self.set_sign(sign)
+
+    def close(self) -> None:
+        super().close()
+        self.outline.destroy()
 
     def stats(self) -> dict:
         p = self.pointer.position

@@ -13,13 +13,15 @@ import os
 import re
 import sys
 
+import taichi as ti
+
 import taichi_quantum as tq
 from taichi_quantum.cli import OneLineParser, check_output_file, check_output_folder, non_negative_int, positive_int
 from taichi_quantum.runtime import ARCHS, PRECISIONS
 
 from .app import COMMON_CONTROLS, App, Options, write_outputs
 from .input import ScriptedInput, check_script
-from .display import display_problem
+from .display import display_problem, opening_window
 from .render import RENDERER_ENV, RENDERERS, make_renderer
 
 
@@ -139,11 +141,13 @@ def script_from(args, scene_cls) -> ScriptedInput | None:
     return ScriptedInput(scene_cls.script) if args.offscreen else None
 
 
-def run(scene_cls, argv=None, init: bool = True) -> int:
+def run(scene_cls, argv=None, init: bool = True, retry_window: bool = False) -> int:
     """Run a scene from command-line arguments; returns the exit status (2: bad flags, or a window
     was asked for and no display answers: one line says so, see ``display_problem``).
 
     init=False keeps the current Taichi runtime (tests run scenes inside their own session).
+    retry_window: when GLFW ends the process while the window opens, start the command again
+    (``display.opening_window``; only for a command line: it runs the same command).
     """
     args = parse_args(scene_cls, argv)
     problem = None if args.offscreen else display_problem()
@@ -155,10 +159,14 @@ def run(scene_cls, argv=None, init: bool = True) -> int:
         tq.init(arch=args.arch, precision=args.precision, threads=args.threads)
     script = script_from(args, scene_cls)
     try:
-        renderer = make_renderer(args.renderer, scene_cls.title, args.size, args.offscreen)
+        with opening_window(retry_window and not args.offscreen):
+            renderer = make_renderer(args.renderer, scene_cls.title, args.size, args.offscreen)
     except RuntimeError as err:
         print(f"python -m scenes.{scene_cls.name}: {err}", file=sys.stderr)
         return 1
+    # a window shows what the start-up does from its first frame, not a black rectangle
+    renderer.splash(scene_cls.title, [f"building the scene: {args.particles:,} particles, {args.integrator} ...",
+                                      "then compiling its kernels (seconds on a cold cache; later runs load them)"])
     scene = app = None
     try:
         scene = scene_cls(options_from(args))
@@ -175,13 +183,15 @@ def run(scene_cls, argv=None, init: bool = True) -> int:
                       f"{gif['bytes'] / 1024:,.0f} KiB")
         return status
     finally:
+        renderer.close()  # first: the window goes at once (esc)
         if app is not None:
             app.close()
         if scene is not None:
             scene.close()
-        renderer.close()
+        if init:  # the runtime this call started ends here: 0.02 s, where the interpreter's exit took 0.5 s
+            ti.reset()
 
 
 def main(scene_cls) -> None:
     """Entry point of ``python -m scenes.NAME``."""
-    sys.exit(run(scene_cls, sys.argv[1:]))
+    sys.exit(run(scene_cls, sys.argv[1:], retry_window=True))

@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     if not args.offscreen:
         problem = display_problem()
         if problem is None:
-            return cli.run(Fountain, extra)
+            return cli.run(Fountain, extra, retry_window=True)
         print(f"demo: cannot open a window ({problem}); rendering the three scenes off screen into "
               f"{os.path.abspath(args.out)}/ instead")
     return 1 if render_all(args.out, args.frames, extra) else 0

@@ -1,13 +1,16 @@
 """The X display, below the renderers: :func:`display_problem` (can a window open here? probed in
-a child process, since Taichi ends the process when GLFW cannot start) and :class:`X11Keys` (the
-key presses GGUI drops, read from the window's own X11 events). Only ctypes and libX11; imports
-``scenes.input`` for key names.
+a child process, since Taichi ends the process when GLFW cannot start), :func:`opening_window`
+(GLFW failing anyway, now and then: the command is started again, then told what to do) and
+:class:`X11Keys` (the key presses GGUI drops, read from the window's own X11 events). Only ctypes
+and libX11; imports ``scenes.input`` for key names.
 """
 import ctypes
 import ctypes.util
 import os
 import subprocess
 import sys
+import time
+from contextlib import contextmanager
 
 from .input import key_name
 
@@ -42,6 +45,58 @@ def display_problem() -> str | None:
     if status == 4:
         return "libX11 is not installed (apt-get install libx11-6)"
     return f"the display DISPLAY={display} cannot be reached"
+
+
+# -- GLFW that fails to start ---------------------------------------------------------------------
+WINDOW_TRIES = 3  # launches of the command in all before giving up
+WINDOW_RETRY_S = 0.5  # the wait before the next one
+TRY_ENV = "TQ_WINDOW_TRY"  # which launch this is (1, 2, ...), for the next one
+_opening = {"on": False}
+
+
+def _window_failed(_arg) -> None:
+    """A C exit handler: Taichi calls ``exit()`` when GLFW cannot start (it prints "cannot
+    initialize GLFW"), which no ``except`` can catch. While a window is being opened, this starts
+    the same command again (exec, same arguments and folder) after a short wait, up to
+    ``WINDOW_TRIES`` launches, and then says what to do."""
+    if not _opening["on"]:
+        return
+    tried = int(os.environ.get(TRY_ENV, "1") or 1)
+    display = os.environ.get("DISPLAY", "")
+    if tried < WINDOW_TRIES:
+        print(f"window: GLFW could not start on DISPLAY={display} (launch {tried} of {WINDOW_TRIES}); "
+              f"trying again in {WINDOW_RETRY_S:g} s", file=sys.stderr, flush=True)
+        time.sleep(WINDOW_RETRY_S)
+        env = dict(os.environ, **{TRY_ENV: str(tried + 1)})
+        os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], env)
+    print(f"window: GLFW could not start on DISPLAY={display} after {WINDOW_TRIES} launches. Check the display "
+          "(xdpyinfo; DISPLAY, XAUTHORITY), then run the command again; --renderer fallback opens a ti.GUI "
+          "window without GLFW, --offscreen renders PNG frames without a window", file=sys.stderr, flush=True)
+
+
+_AT_EXIT = ctypes.CFUNCTYPE(None, ctypes.c_void_p)(_window_failed)  # kept alive while registered
+_TOKEN = ctypes.c_char(0)  # the "library" the handler is registered for, so it can be taken back
+
+
+@contextmanager
+def opening_window(retry: bool = True):
+    """Open the window inside this: if GLFW ends the process (see :func:`_window_failed`), the
+    command starts again, ``WINDOW_TRIES`` launches at most. ``retry=False``: nothing changes.
+
+    The handler is registered with glibc's ``__cxa_atexit`` for a token of its own and taken back
+    with ``__cxa_finalize(token)`` once the window is open: a handler left for the normal exit would
+    call into Python after the interpreter has gone."""
+    libc = ctypes.CDLL(None)
+    registered = retry and hasattr(libc, "__cxa_atexit") and hasattr(libc, "__cxa_finalize")
+    if registered:
+        libc.__cxa_atexit(_AT_EXIT, None, ctypes.byref(_TOKEN))
+    _opening["on"] = registered
+    try:
+        yield
+    finally:
+        _opening["on"] = False
+        if registered:
+            libc.__cxa_finalize(ctypes.byref(_TOKEN))  # runs it once (now a no-op) and forgets it
 
 
 # -- keys GGUI drops -----------------------------------------------------------------------------

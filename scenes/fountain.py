@@ -9,6 +9,11 @@ Emission follows simulated time, never the wall clock: each frame emits ``rate``
 simulated seconds (``world.tick_time``) that passed since the last emission, so a machine that
 cannot keep up (the tick cap drops time, the scene runs in slow motion) still shows the fountain
 the course describes, only slower.
+
+The pool is fixed, so the emission rate has a maximum: the capacity over the longest flight a
+particle can have in view (from the top of the view, at the highest launch speed, with or without
+drag). Below it every particle lands or leaves before it is needed again, and the fountain keeps
+its falling arcs; above it particles would be recycled in mid-air (a blob). The HUD says so.
 """
 import math
 
@@ -18,6 +23,7 @@ import taichi_quantum as tq
 
 from .app import Scene
 from .cli import main
+from .panel import LogRange
 from .render import COLOUR_AGE, COLOUR_SPEED, Painter
 
 #: Where unused particles wait, far below the view (they are never drawn there).
@@ -31,15 +37,15 @@ class Fountain(Scene):
                "gravity as a constant acceleration, a random drag per particle")
     controls = (
         ("mouse", "the fountain follows the pointer"),
-        ("down / up or [ / ]", "emission rate / 1.5, x 1.5 (also a slider)"),
+        ("down / up or [ / ]", "emission rate / 1.5, x 1.5 from 100 /s up to the pool's capacity over the "
+                               "longest flight (also a log-scale slider)"),
         ("c", "colour by age / by speed"),
     )
     default_integrator = "euler"
     default_particles = 100_000
     particles_help = "capacity: particles recycled oldest-first"
     default_size = (800, 600)
-    view_center = (0.0, 3.0)
-    view_height = 6.0
+    content = ((0.0, 3.0), (4.4, 6.0))  # the arcs from an emitter low in the middle (m)
     background = (0.02, 0.02, 0.05)
     energy_meaningful = False  # drag and recycling make the energy meaningless here
     explosion_check = False  # parked particles are far away on purpose
@@ -49,7 +55,8 @@ class Fountain(Scene):
     speed_range = (5.0, 8.5)  # m/s, launch speed
     cone = math.radians(14.0)  # half-angle of the launch cone
     k1_max, k2_max = 0.4, 0.05  # drag coefficients drawn uniformly from [0, max] per particle
-    default_rate = 30_000.0  # particles per second
+    default_rate = 30_000.0  # particles per second (at most the pool's ``max_rate``)
+    min_rate = 100.0
     radius_px = 1.6
 
     def build(self) -> None:
@@ -61,10 +68,29 @@ class Fountain(Scene):
                                            k2=self.rng.uniform(0, self.k2_max, n)))
         self.painter = Painter(n, palette=[(1, 1, 1)],
                                gradient=[(1.0, 0.95, 0.7), (1.0, 0.45, 0.1), (0.35, 0.1, 0.45)])
-        self.rate = self.default_rate
+        self.flight_s = self.longest_flight()
+        self.rates = LogRange(self.min_rate, max(self.min_rate, n / self.flight_s), 1.5, "/s")
+        self.rate = self.rates.clamp(self.default_rate)
         self.colour_mode = COLOUR_AGE
-        self.emitter = self.view.to_world((0.5, 0.15))
+        (cx, cy), (_, height) = self.content
+        self.emitter = np.array([cx, cy - 0.35 * height])
         self.reset()
+
+    def longest_flight(self) -> float:
+        """The longest time a particle can stay in view (s): launched straight up at the highest
+        speed from the top of the content, until it falls below its bottom; the longest of no drag
+        and the strongest drag (quadratic drag slows the fall), by explicit Euler in 1 ms steps."""
+        g = float(np.linalg.norm(self.world.gravity)) or 9.81
+        height = self.content[1][1]
+        longest = 0.0
+        for k1, k2 in ((0.0, 0.0), (self.k1_max, 0.0), (0.0, self.k2_max), (self.k1_max, self.k2_max)):
+            y, v, t, dt = height, self.speed_range[1], 0.0, 1e-3
+            while y > 0.0 and t < 60.0:
+                v += (-g - k1 * v - k2 * v * abs(v)) * dt
+                y += v * dt
+                t += dt
+            longest = max(longest, t)
+        return longest
 
     def reset(self) -> None:
         n = len(self.ids)
@@ -82,10 +108,8 @@ class Fountain(Scene):
         for key in inp.pressed:
             if key == "c":
                 self.colour_mode = COLOUR_SPEED if self.colour_mode == COLOUR_AGE else COLOUR_AGE
-            elif key in ("down", "["):
-                self.rate = max(self.rate / 1.5, 100.0)
-            elif key in ("up", "]"):
-                self.rate = min(self.rate * 1.5, 1e6)
+            elif key in ("down", "[", "up", "]"):
+                self.rate = self.rates.step(self.rate, 1 if key in ("up", "]") else -1)
 
     def before_simulate(self, frame_dt: float) -> None:
         """Emit ``rate`` x the simulated time since the last emission (the last frame's ticks;
@@ -136,13 +160,15 @@ class Fountain(Scene):
     def alive(self) -> int:
         return int(np.count_nonzero(self.born > -np.inf))
 
-    def hud(self, compact: bool = False) -> list:
+    def hud(self, compact: bool = False, running: bool = True) -> list:
         colour = "age" if self.colour_mode == COLOUR_AGE else "speed"
-        lines = [f"in flight {self.alive:,}"]
-        return lines if compact else [f"emission {self.rate:,.0f} /s", *lines, f"colour by {colour}"]
+        n = len(self.ids)
+        lines = [f"emission {self.rate:,.0f} /s, at most {self.rates.high:,.0f}:",
+                 f"  the pool of {n:,} over a {self.flight_s:.1f} s flight", f"in flight {self.alive:,}"]
+        return lines if compact else [*lines, f"colour by {colour}"]
 
     def widgets(self, ui) -> None:
-        self.rate = ui.slider_float("emission /s", self.rate, 0.0, 200_000.0)
+        self.rate = self.rates.slider(ui, "rate 10^x /s", self.rate, short="rate")
         by_speed = ui.checkbox("colour by speed (c)", self.colour_mode == COLOUR_SPEED)
         self.colour_mode = COLOUR_SPEED if by_speed else COLOUR_AGE
 
@@ -152,7 +178,7 @@ class Fountain(Scene):
         return {"alive": self.alive, "emitted": self.emitted, "emitted_now": emitted_now,
                 "emit_x": round(float(mean[0]), 5), "emit_y": round(float(mean[1]), 5),
                 "pointer_x": round(float(self.emitter[0]), 5), "pointer_y": round(float(self.emitter[1]), 5),
-                "rate": self.rate, "colour": "speed" if self.colour_mode == COLOUR_SPEED else "age"}
+                "rate": self.rate, "rate_max": self.rates.high, "colour": "speed" if self.colour_mode == COLOUR_SPEED else "age"}
 
 
 if __name__ == "__main__":

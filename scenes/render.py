@@ -1,13 +1,13 @@
-"""What reaches the screen: the :class:`View` (world rectangle <-> window coordinates), the
-:class:`Painter` (one kernel that maps the world's render field to screen positions and colours),
-the two renderers (:class:`GGUIRenderer`, Vulkan; :class:`FallbackRenderer`, ti.GUI without
-Vulkan), :func:`make_renderer` and the HUD text drawn on ti.GUI canvases.
+"""What reaches the screen: the :class:`View` (world rectangle <-> window coordinates, fitted beside
+the HUD), the :class:`Painter` (one kernel that maps the world's render field to screen positions
+and colours), the two renderers (:class:`GGUIRenderer`, Vulkan; :class:`FallbackRenderer`, ti.GUI
+without Vulkan), :func:`make_renderer` and the HUD text drawn on ti.GUI canvases.
 
 Data flows one way: world render field -> :class:`Painter` -> renderer. Imports only ``scenes.input``
-(a renderer polls the window into an :class:`~scenes.input.InputState`) and ``scenes.display``
-(the keys GGUI drops).
+(a renderer polls the window into an :class:`~scenes.input.InputState`), ``scenes.panel`` (the
+panels' geometry) and ``scenes.display`` (the keys GGUI drops).
 """
-import textwrap
+import time
 
 import numpy as np
 import taichi as ti
@@ -15,20 +15,19 @@ from taichi.ui.utils import get_field_info
 
 from .display import X11Keys
 from .input import BUTTONS, InputState, key_name
+from .panel import (ALERT_MAX_PX, FOLD_BELOW, MARGIN_PX, PAD_PX, PanelModel, PanelUI, hitboxes, panel_height,
+                    panel_width, text_px, wrap)
 
 #: Environment variable that picks the renderer like ``--renderer`` (the flag wins).
 RENDERER_ENV = "TQ_RENDERER"
 RENDERERS = ("auto", "ggui", "fallback")
-# The GGUI window's panels, in pixels: sized from their content each frame, so every control shows
-# without scrolling while the panel covers as little of the scene as it can.
-PANEL_MARGIN_PX = 6
-PANEL_WIDTH_PX = 350  # the HUD panel: lines of about 46 characters of ImGui's default font
-ALERT_WIDTH_PX = 420  # the alert / notice panel, top right, outside the HUD's scrolling part
-TEXT_ROW_PX, WIDGET_ROW_PX, PANEL_CHROME_PX = 17, 23, 34  # ImGui's default font and frame padding
-CHAR_PX, PANEL_PADDING_PX = 7, 18  # ImGui's default font is 7 px a character; a panel's inner padding
+#: ti.GUI's HUD text (off screen and the fallback window): font 15 px, about 7.6 px a character.
+GUI_CHAR_PX, GUI_ROW_PX = 7.6, 17.0
 #: GGUI draws this many circles or more by splatting them into an image (:func:`splat`): software
 #: Vulkan (lavapipe) took 215 ms for 100,000 circles at 800x600, the splat and the image 10-25 ms.
 SPLAT_FROM = 5000
+
+
 # -- the view and the painter --------------------------------------------------------------------
 class View:
     """The world rectangle shown in the window: centre (m) and height (m); the width follows the
@@ -38,6 +37,18 @@ class View:
         self.height = float(height)
         self.width = self.height * size[0] / size[1]
         self.origin = np.array([center[0] - self.width / 2, center[1] - self.height / 2])
+
+    @classmethod
+    def fit(cls, center, extent, size, free=None) -> "View":
+        """The view that shows the world rectangle at ``center`` (m) of ``extent`` (width, height, m)
+        as large as it fits in the ``free`` part of the window (x, y, w, h px from the bottom-left;
+        default all of it), centred there; the rest of the window shows more of the world around
+        it at the same scale (the part under the HUD panel, say)."""
+        w, h = size
+        fx, fy, fw, fh = free if free is not None else (0.0, 0.0, w, h)
+        scale = min(fw / extent[0], fh / extent[1])  # px per m
+        return cls((center[0] + (w / 2 - fx - fw / 2) / scale, center[1] + (h / 2 - fy - fh / 2) / scale),
+                   h / scale, size)
 
     def to_world(self, pointer) -> np.ndarray:
         return self.origin + np.array([pointer[0] * self.width, pointer[1] * self.height])
@@ -52,6 +63,11 @@ class View:
         size = np.array([self.width, self.height])
         low, high = (self.origin - margin * size).astype(xy.dtype), (self.origin + (1 + margin) * size).astype(xy.dtype)
         return ((xy[..., 0] >= low[0]) & (xy[..., 0] <= high[0]) & (xy[..., 1] >= low[1]) & (xy[..., 1] <= high[1]))
+
+    def figures(self) -> dict:
+        """The view for the stats: origin and size (m)."""
+        return {"view_x0": round(float(self.origin[0]), 6), "view_y0": round(float(self.origin[1]), 6),
+                "view_w": round(self.width, 6), "view_h": round(self.height, 6)}
 
 
 COLOUR_KIND, COLOUR_AGE, COLOUR_SPEED = 0, 1, 2
@@ -124,6 +140,18 @@ class Painter:
     @ti.kernel
     def set_kind(self, i: ti.i32, kind: ti.i32):
         self.kind[i] = kind
+
+    @ti.kernel
+    def _place(self, xy: ti.types.ndarray(), n: ti.i32):
+        for i in range(self.capacity):
+            self.pos[i] = ti.Vector([xy[i, 0], xy[i, 1]]) if i < n else ti.Vector([-10.0, -10.0], ti.f32)
+
+    def place(self, screen_xy) -> None:
+        """Put the first points at window coordinates ``screen_xy`` (k, 2) directly (outlines), the
+        rest off the canvas."""
+        xy = np.zeros((self.capacity, 2), np.float32)
+        xy[:len(screen_xy)] = screen_xy
+        self._place(xy, len(screen_xy))
 
     def destroy(self) -> None:
         if self._tree is not None:
@@ -226,43 +254,51 @@ def hex_colours(rgb: np.ndarray) -> np.ndarray:
 
 
 # -- renderers -----------------------------------------------------------------------------------
+def hud_column_px(size) -> int:
+    """The width of the HUD's column off screen and in the fallback window (ti.GUI text)."""
+    return panel_width(size[0])
+
+
 def _hud_text(gui, lines, alert: str | None) -> None:
-    """HUD lines at the top-left of a ti.GUI canvas, the alert (divergence) in red below them."""
-    y = 0.985
-    step = 17.0 / gui.res[1]
-    rows = list(lines) + (alert.split("\n") if alert else [])
+    """HUD lines in a column at the top-left of a ti.GUI canvas (:func:`hud_column_px` wide, the
+    lines wrapped to it), the alert (divergence) in red below them."""
+    column = hud_column_px(gui.res)
+    lines = wrap(lines, column, GUI_CHAR_PX, 12)
+    alerts = wrap(alert.split("\n"), column, GUI_CHAR_PX, 12) if alert else []
+    rows = lines + alerts
     if rows:  # a dark box behind the text keeps it legible over the particles
-        w = min(1.0, (12 + 7.6 * max(len(r) for r in rows)) / gui.res[0])
-        bottom = max(0.0, 1.0 - (8 + 17.0 * len(rows)) / gui.res[1])
+        w = min(1.0, (12 + GUI_CHAR_PX * max(len(r) for r in rows)) / gui.res[0])
+        bottom = max(0.0, 1.0 - (8 + GUI_ROW_PX * len(rows)) / gui.res[1])
         gui.triangle((0.0, 1.0), (w, 1.0), (0.0, bottom), color=0x0C0C14)
         gui.triangle((w, 1.0), (w, bottom), (0.0, bottom), color=0x0C0C14)
+    y, step = 0.985, GUI_ROW_PX / gui.res[1]
     for line in lines:
         gui.text(line, (0.01, y), font_size=15, color=0xF0F0F0)
         y -= step
-    if alert:
-        for line in alert.split("\n"):
-            gui.text(line, (0.01, y), font_size=16, color=0xFF5050)
-            y -= step
+    for line in alerts:
+        gui.text(line, (0.01, y), font_size=16, color=0xFF5050)
+        y -= step
 
 
-class _CountingGui:
-    """A GGUI sub-window that counts the widget rows drawn into it (for the panel's height)."""
-
-    def __init__(self, gui):
-        self._gui, self.rows = gui, 0
-
-    def __getattr__(self, name):
-        method = getattr(self._gui, name)
-
-        def counted(*args, **kwargs):
-            self.rows += 1
-            return method(*args, **kwargs)
-        return counted
+def _splash_text(gui, title: str, lines) -> None:
+    """The start-up message in the middle of a ti.GUI canvas."""
+    rows = [title, *wrap(lines, min(ALERT_MAX_PX, gui.res[0] - 2 * MARGIN_PX), GUI_CHAR_PX, 12)]
+    y = 0.5 + 0.5 * GUI_ROW_PX * len(rows) / gui.res[1]
+    for line in rows:
+        x = max(0.01, 0.5 - 0.5 * GUI_CHAR_PX * len(line) / gui.res[0])
+        gui.text(line, (x, y), font_size=15, color=0xF0F0F0)
+        y -= GUI_ROW_PX / gui.res[1]
 
 
 class GGUIRenderer:
     """Taichi GGUI (Vulkan): a window, or off screen (``show_window=False``) with the HUD printed on
-    the saved frames by a ti.GUI compositor (GGUI's own widgets are not drawn off screen)."""
+    the saved frames by a ti.GUI compositor (GGUI's own widgets are not drawn off screen).
+
+    In a window the HUD is an ImGui panel in a column at the top left, sized to its content and to
+    the window (:mod:`scenes.panel`); it can be moved and collapsed like any ImGui window, and
+    :class:`~scenes.panel.PanelModel` keeps track of where it is. The alert or a notice goes in a
+    panel of its own at the top right.
+    """
 
     name = "ggui"
 
@@ -271,14 +307,21 @@ class GGUIRenderer:
         self.canvas = self.window.get_canvas()
         self.offscreen = offscreen
         self.size = tuple(size)
+        self.created = tuple(size)  # GGUI turns a panel's fractions into pixels with this size, always
         self.gui = None if offscreen else self.window.get_gui()
         self._keys = None if offscreen else X11Keys()
         self._image = np.zeros(self.size, np.uint32)  # the splat target (width, height), RGBA8
         self._image_info = get_field_info(self._image)
         self._background = pack_rgba((0, 0, 0))
         self._queue = []
-        self._panels, self._shown, self._widget_rows, self._seat, self._rows = [], [], 0, 0, (0, 0)
-        self._pressed_on_panel, self._reseat_in = False, 0
+        self.panel = PanelModel()
+        self.more = False  # small windows: the "all controls" box unfolds the rarely used rows
+        self._shown = None  # the HUD panel's rect, if it was drawn last frame
+        self._boxes = []  # its widgets' hitboxes (panel coordinates)
+        self._widget_rows = 0
+        self._others, self._drawn = [], []  # the alert / notice panel's rect, this frame and last
+        self._splashes = 0
+        self.fit = {}  # how the HUD's text and labels fit its panel, last frame (stats)
         self._compositor = None
         self._hud = ([], None)
 
@@ -286,34 +329,57 @@ class GGUIRenderer:
     def running(self) -> bool:
         return self.window.running
 
+    @property
+    def dragging(self) -> bool:
+        return self.panel.dragging
+
     def poll(self) -> InputState:
-        """This frame's input. Also keeps the panels in place: ImGui lets a panel be dragged or
-        resized with the left button, and GGUI cannot say where it went, so after a press on a panel
-        is released the panels are made anew (a new ImGui id) where the scene puts them."""
+        """This frame's input; it also tells the panel model what the left button did."""
         pressed = tuple(key_name(e.key) for e in self.window.get_events(ti.ui.PRESS))
         pressed += self._keys.poll()  # digits and punctuation: GGUI does not report them
         held = frozenset(b for b in BUTTONS if self.window.is_pressed(b))
         pointer = tuple(self.window.get_cursor_pos())
-        if "LMB" in pressed and self.over_panel(pointer):
-            self._pressed_on_panel = True
-        elif self._pressed_on_panel and "LMB" not in held:
-            self._pressed_on_panel = False
-            self._reseat_in = 3  # a few frames later: ImGui still reports the click to the old panel
-        if self._reseat_in:
-            self._reseat_in -= 1
-            self._seat += self._reseat_in == 0
         shape = tuple(self.window.get_window_shape())
         if shape != self.size and min(shape) > 0:  # resized: the view follows (see App), and the image
             self.size = shape
             self._image = np.zeros(self.size, np.uint32)
             self._image_info = get_field_info(self._image)
+            self.panel.resized(self.size)
+        if self._shown is not None:
+            px, py = pointer[0] * self.size[0], (1.0 - pointer[1]) * self.size[1]
+            self.panel.pointer(px, py, "LMB" in pressed, "LMB" in held, time.perf_counter(), self._boxes, self.size)
         return InputState(pointer, held, pressed)
+
+    def hud_rect(self):
+        """The HUD panel's rectangle (px from the top-left) the scene's view must leave free."""
+        if self.gui is None:
+            return 0.0, 0.0, float(hud_column_px(self.size)), float(self.size[1])
+        if self.panel.w == 0:  # before its first frame: where it will be
+            return float(MARGIN_PX), float(MARGIN_PX), float(panel_width(self.size[0])), self.size[1] - 2.0 * MARGIN_PX
+        return self.panel.rect
+
+    def splash(self, title: str, lines) -> None:
+        """A frame that says what the start-up is doing (building, compiling), before it does it."""
+        if self.gui is None:
+            return
+        w, h = self.size
+        width = min(ALERT_MAX_PX, w - 2 * MARGIN_PX)
+        text = wrap(lines, width)
+        height = min(panel_height(len(text), 0), h - 2 * MARGIN_PX)
+        cw, ch = self.created
+        self._splashes += 1
+        self.canvas.set_background_color((0.03, 0.03, 0.05))
+        with self.gui.sub_window(f"{title}##splash{self._splashes}", (w - width) / 2 / cw, (h - height) / 2 / ch,
+                                 width / cw, height / ch) as g:
+            for line in text:
+                g.text(line)
+        self.window.show()
 
     def begin(self, background) -> None:
         self.canvas.set_background_color(tuple(background))
         self._background = pack_rgba(background)
         self._queue = []  # canvas calls, made in end(): a splatted image must come first (GGUI draws in order)
-        self._panels = []  # the panels drawn this frame
+        self._others = []
 
     def circles(self, painter: Painter, n: int, radius_px: float) -> None:
         """GGUI's circles, or from :data:`SPLAT_FROM` particles on, the particles splatted into an
@@ -334,24 +400,14 @@ class GGUIRenderer:
             self._queue.append(lambda: self.canvas.lines(painter.pos, width=width_px / self.size[1],
                                                          indices=painter.lines, color=tuple(colour)))
 
-    def panel_rect(self, rows_text: int, rows_widgets: int, width_px: float, right: bool = False) -> tuple:
-        """A panel's (x, y, width, height) as fractions of the window, from the top-left."""
-        w, h = self.size
-        width = min(width_px, w - 2 * PANEL_MARGIN_PX)
-        height = min(rows_text * TEXT_ROW_PX + rows_widgets * WIDGET_ROW_PX + PANEL_CHROME_PX, h - 2 * PANEL_MARGIN_PX)
-        x = w - PANEL_MARGIN_PX - width if right else PANEL_MARGIN_PX
-        return x / w, PANEL_MARGIN_PX / h, width / w, height / h
-
-    def wrap(self, lines, width_px: float) -> list:
-        """Text lines wrapped to a panel of ``width_px`` in this window (narrow windows: more rows)."""
-        width = min(width_px, self.size[0] - 2 * PANEL_MARGIN_PX) - PANEL_PADDING_PX
-        columns = max(8, int(width // CHAR_PX))
-        return [piece for line in lines for piece in (textwrap.wrap(line, columns, subsequent_indent="  ") or [""])]
-
     def over_panel(self, pointer) -> bool:
-        """Whether the pointer (window coordinates from the bottom-left) is on a panel drawn last frame
-        (the panels cannot move: see :meth:`poll`, so these rectangles are where they are)."""
-        return any(x <= pointer[0] <= x + w and 1 - y - h <= pointer[1] <= 1 - y for x, y, w, h in self._shown)
+        """Whether the pointer (window coordinates from the bottom-left) is on a panel drawn last
+        frame, or the left button is still held from a press on the HUD panel."""
+        if self.panel.dragging:
+            return True
+        px, py = pointer[0] * self.size[0], (1.0 - pointer[1]) * self.size[1]
+        rects = ([self.panel.rect] if self._shown is not None else []) + self._drawn
+        return any(x <= px <= x + w and y <= py <= y + h for x, y, w, h in rects)
 
     def hud(self, lines, alert, widgets=None, notice=None, title="taichi_quantum") -> None:
         """The HUD panel (text lines, then the widgets) at the top left, and the alert (red) or a
@@ -359,35 +415,58 @@ class GGUIRenderer:
         if self.gui is None:
             self._hud = (lines, alert or notice)
             return
-        lines = self.wrap(lines, PANEL_WIDTH_PX)
-        if lines or widgets is not None:
-            # ImGui sizes a panel once, when it is made: a panel that needs more rows is made anew
-            rows = (max(len(lines), self._rows[0]), max(self._widget_rows, self._rows[1]))
-            if rows != self._rows:
-                self._seat += self._rows != (0, 0)
-                self._rows = rows
-            rect = self.panel_rect(*rows, PANEL_WIDTH_PX)
-            with self.gui.sub_window(f"{title}##hud{self._seat}", *rect) as w:
-                for line in lines:
-                    w.text(line)
+        width = panel_width(self.size[0])
+        small = self.size[0] < FOLD_BELOW[0] or self.size[1] < FOLD_BELOW[1]
+        text = wrap(lines, width)
+        self._shown = None
+        if text or widgets is not None:
+            self.panel.size_to(width, panel_height(len(text), self._widget_rows), self.size)
+            ui = PanelUI(None, width)
+            with self.gui.sub_window(f"{title}##hud{self.panel.seat}", *self.panel.fractions(self.created)) as g:
+                for line in text:
+                    g.text(line)
+                ui = PanelUI(g, width, folded=small and not self.more)
                 if widgets is not None:
-                    counted = _CountingGui(w)
-                    widgets(counted)
-                    self._widget_rows = counted.rows
-            self._panels.append(rect)
+                    widgets(ui)
+                if small:
+                    self.more = ui.checkbox("all controls", self.more)
+            if len(ui.rows) != self._widget_rows:
+                self._widget_rows = len(ui.rows)
+                self.panel.size_to(width, panel_height(len(text), self._widget_rows), self.size)
+            self._shown = self.panel.rect
+            self._boxes = hitboxes(len(text), ui.rows, self.panel.w)
+            self.fit = {"panel_w": self.panel.w, "panel_h": self.panel.h,
+                        "text_over": max((text_px(t) + 2 * PAD_PX - self.panel.w for t in text), default=-self.panel.w),
+                        "label_over": ui.widest_label(), "folded": ui.left_out}
         message, colour = (alert, (1.0, 0.35, 0.35)) if alert else (notice, (1.0, 0.85, 0.3))
         if message:
-            message = "\n".join(self.wrap(message.split("\n"), ALERT_WIDTH_PX))
-            rect = self.panel_rect(message.count("\n") + 1, 0, ALERT_WIDTH_PX, right=True)
-            with self.gui.sub_window(f"{'alert' if alert else 'notice'}##{self._seat}", *rect) as w:
-                w.text(message, color=colour)
-            self._panels.append(rect)
+            self._message(message, colour, "alert" if alert else "notice")
+
+    def _message(self, message: str, colour, kind: str) -> None:
+        """The alert or notice panel: top right, as wide as its text (wrapped to the window), below
+        the HUD panel where the two would overlap."""
+        w, h = self.size
+        text = wrap(message.split("\n"), min(ALERT_MAX_PX, w - 2 * MARGIN_PX))
+        width = min(max(text_px(t) for t in text) + 2 * PAD_PX + 2, w - 2 * MARGIN_PX)
+        height = panel_height(len(text), 0)
+        x, y = w - MARGIN_PX - width, MARGIN_PX
+        if self._shown is not None:
+            px, py, pw, ph = self._shown
+            if x < px + pw and px < x + width and y < py + ph and py < y + height:
+                y = min(py + ph + MARGIN_PX, max(MARGIN_PX, h - MARGIN_PX - height))
+        cw, ch = self.created  # one panel per place and size: ImGui places a panel once
+        with self.gui.sub_window(f"{kind}##{x:.0f},{y:.0f},{width:.0f},{height:.0f}", x / cw, y / ch,
+                                 width / cw, height / ch) as g:
+            for line in text:
+                g.text(line, color=colour)
+        self._others.append((x, y, width, height))
+        self.fit["message_over"] = max(text_px(t) + 2 * PAD_PX for t in text) - width
 
     def end(self, path: str | None = None) -> None:
         for draw in self._queue:
             draw()
         self._queue = []
-        self._shown = self._panels
+        self._drawn = self._others
         if not self.offscreen:
             if path:
                 self.window.save_image(path)
@@ -419,11 +498,13 @@ class FallbackRenderer:
     drawn from NumPy copies of the painter's fields, and the HUD is text (keys only, no widgets)."""
 
     name = "fallback"
+    dragging = False
 
     def __init__(self, title: str, size, offscreen: bool):
         self.gui = ti.GUI(title, res=tuple(size), show_gui=not offscreen)
         self.offscreen = offscreen
         self.size = tuple(size)
+        self.fit = {}
         self._pos = None
 
     @property
@@ -435,15 +516,25 @@ class FallbackRenderer:
         held = frozenset(b for b in BUTTONS if self.gui.is_pressed(b))
         return InputState(tuple(self.gui.get_cursor_pos()), held, pressed)
 
+    def hud_rect(self):
+        return 0.0, 0.0, float(hud_column_px(self.size)), float(self.size[1])
+
+    def splash(self, title: str, lines) -> None:
+        if self.offscreen:
+            return
+        self.gui.clear(0x080812)
+        _splash_text(self.gui, title, lines)
+        self.gui.show()
+
     def begin(self, background) -> None:
         c = np.clip(np.asarray(background) * 255, 0, 255).astype(int)
         self.gui.clear(int(c[0]) << 16 | int(c[1]) << 8 | int(c[2]))
         self._pos = None
 
     def _positions(self, painter: Painter) -> np.ndarray:
-        if self._pos is None:
-            self._pos = painter.pos.to_numpy()
-        return self._pos
+        if self._pos is None or self._pos[0] is not painter:
+            self._pos = (painter, painter.pos.to_numpy())
+        return self._pos[1]
 
     def lines(self, painter: Painter, colour, width_px: float) -> None:
         if painter.n_lines:

@@ -14,12 +14,17 @@ from taichi_quantum.integrators import REGISTRY
 
 from .app import Scene, step_damping
 from .cli import main
+from .panel import LogRange
 from .render import Painter
 
 FREE, PINNED, DRAGGED = 0, 1, 2
 #: While the integrator is unstable at the network's z the scene runs this much slower than real
 #: time, so the growth the course wants to show can be watched before the divergence check ends it.
 UNSTABLE_TIME_SCALE = 0.05
+#: One range for the network's stiffness, for the keys (x 1.25 a press) and the slider (log scale).
+STIFFNESS = LogRange(1.0, 10_000.0, 1.25, "N/m")
+PIN_STIFFNESS = LogRange(10.0, 10_000.0, 1.25, "N/m")
+DRAG_STIFFNESS = LogRange(1.0, 1_000.0, 1.25, "N/m")
 
 
 class Springs(Scene):
@@ -30,9 +35,8 @@ class Springs(Scene):
     default_integrator = "rk4"
     default_particles = 1000
     particles_help = "number of network particles (rounded to a grid)"
-    default_size = (800, 600)
-    view_center = (0.0, -0.25)
-    view_height = 3.4
+    default_size = (960, 600)  # the cloth beside the HUD panel
+    content = ((0.0, -0.25), (3.3, 3.4))  # the cloth, its pins and the room it sags into (m)
     background = (0.03, 0.035, 0.05)
     script = {"pointer": [[0, 0.5, 0.2], [10, 0.5, 0.2], [50, 0.85, 0.08], [90, 0.25, 0.3], [100, 0.25, 0.3]],
               "hold": [["LMB", 10, 100]]}
@@ -62,7 +66,8 @@ class Springs(Scene):
                 (f"1-{len(cls.integrator_keys())}", f"integrator: {names} (also a slider)"),
                 ("n / b", "next / previous integrator"),
                 ("u", "back to the last stable parameters (after a blow-up), particles reset"),
-                ("down / up or [ / ]", "spring stiffness / 1.25, x 1.25 (also sliders: network, pins, mouse)"),
+                ("down / up or [ / ]", f"spring stiffness / 1.25, x 1.25 within {STIFFNESS.low:,g}-{STIFFNESS.high:,g} "
+                                       "N/m (log-scale sliders: network, pins, mouse)"),
                 ("left / right or , / .", "damping: keep less / more velocity per second (also a slider)"))
 
     def build(self) -> None:
@@ -90,6 +95,7 @@ class Springs(Scene):
         self.stiffness, self.pin_stiffness = self.default_stiffness, self.default_pin_stiffness
         self.drag_stiffness = self.default_drag_stiffness
         self.dragged = -1
+        self.frame_step = 1 / 60  # the all-frame mode's step: the last frame's length (s)
         self.last_stable = self.parameters()
         if not self.stable():  # started unstable (--integrator euler): the defaults are the stable set
             self.last_stable.update(integrator=self.default_integrator, damping=self.default_damping)
@@ -137,15 +143,18 @@ class Springs(Scene):
         self.world.damping = params["damping"]
         self.world.integrator = params["integrator"]
 
-    def z(self) -> float | None:
-        """omega_max * delta of the network, its pins and the mouse spring (Weyl's bound adds them);
-        the network's part comes from ``builders.highest_frequency``, computed once at start. The
-        HUD, the alert and the stderr message all use this one figure."""
-        if self.world.delta is None:
-            return None
+    def step(self) -> float:
+        """The step the integrator takes: ``delta``, or in the all-frame mode the frame's length."""
+        return self.world.delta if self.world.delta is not None else self.frame_step
+
+    def z(self) -> float:
+        """omega_max * dt of the network, its pins and the mouse spring (Weyl's bound adds them) for
+        the step actually taken (:meth:`step`); the network's part comes from
+        ``builders.highest_frequency``, computed once at start. The HUD, the alert and the stderr
+        message all use this one figure."""
         drag = self.drag_stiffness if self.dragged >= 0 else 0.0
         omega2 = (self.stiffness * self.lambda_unit + self.pin_stiffness + drag) / self.mass
-        return math.sqrt(omega2) * self.world.delta
+        return math.sqrt(omega2) * self.step()
 
     def stability_limit(self) -> float:
         """The largest stable z of the current integrator at the current damping.
@@ -156,15 +165,20 @@ class Springs(Scene):
         down to ``sqrt(2)`` at damping 0, where each tick is gradient descent with step ``dt^2/m``
         (docs/theory.md#damping-zero).
         """
-        c = self.world.damping ** (self.world.delta or 0.0)
+        c = self.world.damping ** self.step()
         return REGISTRY[self.world.integrator].damped_stability_limit(c)
 
     def stable(self) -> bool:
-        z = self.z()
-        return z is None or z <= self.stability_limit()
+        return self.z() <= self.stability_limit()
 
     def time_scale(self) -> float:
-        return 1.0 if self.stable() else UNSTABLE_TIME_SCALE
+        """Slow motion while unstable with a fixed delta (in the all-frame mode the step is the
+        frame: slowing down would shorten it, so the mode runs at real time)."""
+        return 1.0 if self.stable() or self.world.delta is None else UNSTABLE_TIME_SCALE
+
+    def before_simulate(self, frame_dt: float) -> None:
+        if self.world.delta is None:
+            self.frame_step = frame_dt
 
     def energy_every_frame(self) -> bool:
         return not self.stable()
@@ -176,9 +190,11 @@ class Springs(Scene):
     def divergence_alert(self, what: str, tick: int, time_s: float) -> str:
         z, limit, name = self.z(), self.stability_limit(), self.world.integrator
         lines = [f"SIMULATION DIVERGED at t = {time_s:.3g} s (tick {tick})"]
-        if z is not None:
-            lines.append(f"z = w_max dt = {z:.2f}, {name}'s limit {limit:.3g}")
-        helps = ["lower the stiffness (down, or the slider)", "a smaller --delta"]
+        lines.append(f"z = w_max dt = {z:.2f}, {name}'s limit {limit:.3g}")
+        if self.world.delta is None:
+            lines.append(f"  (all-frame mode: dt = the frame, {self.step() * 1e3:.1f} ms)")
+        helps = ["lower the stiffness (down, or the slider)",
+                 "the fixed delta (key i)" if self.world.delta is None else "a smaller --delta"]
         if name != "implicit_euler":
             helps.append(f"implicit_euler (key {self.integrator_keys().index('implicit_euler') + 1}), stable for every z")
         lines += ["what would help:", *(f"  {h}" for h in helps), "press r to reset the particles,",
@@ -188,7 +204,7 @@ class Springs(Scene):
     def divergence_message(self, what: str, tick: int, time_s: float) -> str:
         z = self.z()
         zs = f"z = w_max dt = {z:.2f} above {self.world.integrator}'s limit {self.stability_limit():.3g}; " \
-            if z is not None and not self.stable() else ""
+            if not self.stable() else ""
         return f"simulation diverged at tick {tick} (t = {time_s:.6g} s): {zs}{what}"
 
     def handle(self, inp, pointer, over_hud) -> None:
@@ -205,10 +221,8 @@ class Springs(Scene):
                 names = tq.INTEGRATORS
                 step = 1 if key == "n" else -1
                 self.world.integrator = names[(names.index(self.world.integrator) + step) % len(names)]
-            elif key in ("down", "["):
-                self.set_stiffness(network=max(1.0, self.stiffness / 1.25))
-            elif key in ("up", "]"):
-                self.set_stiffness(network=min(1e5, self.stiffness * 1.25))
+            elif key in ("down", "[", "up", "]"):
+                self.set_stiffness(network=STIFFNESS.step(self.stiffness, 1 if key in ("up", "]") else -1))
             elif key in ("left", ",", "right", "."):
                 self.world.damping = step_damping(self.world.damping, -1 if key in ("left", ",") else 1)
         if self.dragged >= 0:
@@ -229,28 +243,30 @@ class Springs(Scene):
         renderer.circles(self.painter, self.world.count, self.radius_px)
         renderer.marker(self.painter, 5.0)
 
-    def hud(self, compact: bool = False) -> list:
+    def hud(self, compact: bool = False, running: bool = True) -> list:
         limit, z = self.stability_limit(), self.z()
-        lines = [] if compact else [f"springs {self.stiffness:.0f} N/m, pins {self.pin_stiffness:.0f}, "
-                                    f"mouse {self.drag_stiffness:.0f}",
-                                    f"damping {self.world.damping:.2f}: velocity kept per second"]
-        if z is not None:
-            lines.append(f"z = w_max dt = {z:.2f}: {'stable' if z <= limit else 'UNSTABLE'} (limit {limit:.3g})")
-            if z > limit:
-                lines.append(f"slowed down x{UNSTABLE_TIME_SCALE:g} to watch the growth")
+        lines = [f"springs {self.stiffness:,.0f} N/m, pins {self.pin_stiffness:,.0f}, mouse {self.drag_stiffness:,.0f}",
+                 f"  springs {STIFFNESS.text()}"]
+        if not compact:
+            lines.append(f"damping {self.world.damping:.2f}: velocity kept per second")
+        lines.append(f"z = w_max dt = {z:.2f}: {'stable' if z <= limit else 'UNSTABLE'} (limit {limit:.3g})")
+        if self.world.delta is None:
+            lines.append(f"  all-frame mode: dt = the frame, {self.step() * 1e3:.1f} ms")
+        elif z > limit and running:
+            lines.append(f"slowed down x{UNSTABLE_TIME_SCALE:g} to watch the growth")
         lines.append(f"dragging particle {self.dragged}" if self.dragged >= 0 else "LMB: drag a particle")
         return lines
 
     def widgets(self, ui) -> None:
-        self.set_stiffness(network=ui.slider_float("springs N/m", self.stiffness, 1.0, 3000.0),
-                           pins=ui.slider_float("pins N/m", self.pin_stiffness, 1.0, 5000.0),
-                           drag=ui.slider_float("mouse N/m", self.drag_stiffness, 1.0, 500.0))
-        damping = round(ui.slider_float("damping kept/s", self.world.damping, 0.0, 1.0), 3)
+        self.set_stiffness(network=STIFFNESS.slider(ui, "springs 10^x", self.stiffness, short="springs"),
+                           pins=PIN_STIFFNESS.slider(ui, "pins 10^x", self.pin_stiffness, short="pins", rare=True),
+                           drag=DRAG_STIFFNESS.slider(ui, "mouse 10^x", self.drag_stiffness, short="mouse", rare=True))
+        damping = round(ui.slider_float("damping kept/s", self.world.damping, 0.0, 1.0, short="damping"), 3)
         if damping != round(self.world.damping, 3):  # the slider's ends are exactly 0 and 1
             self.world.damping = damping
         keys = self.integrator_keys()
         current = keys.index(self.world.integrator) + 1 if self.world.integrator in keys else 1
-        chosen = ui.slider_int(f"integrator 1-{len(keys)}", current, 1, len(keys))
+        chosen = ui.slider_int(f"integrator 1-{len(keys)}", current, 1, len(keys), short="method")
         if chosen != current:
             self.world.integrator = keys[chosen - 1]
 
@@ -259,7 +275,7 @@ class Springs(Scene):
         anchor = self.mouse.anchors[0]
         xd = self.world.positions()[self.dragged] if held else (math.nan, math.nan)
         return {"integrator": self.world.integrator, "stiffness": self.stiffness, "damping": self.world.damping,
-                "z": round(self.z() or math.nan, 6), "limit": round(self.stability_limit(), 6), "stable": int(self.stable()),
+                "z": round(self.z(), 6), "limit": round(self.stability_limit(), 6), "stable": int(self.stable()),
                 "dragged": self.dragged, "anchor_x": round(float(anchor[0]), 5), "anchor_y": round(float(anchor[1]), 5),
                 "dragged_x": round(float(xd[0]), 5), "dragged_y": round(float(xd[1]), 5)}
 

@@ -136,9 +136,13 @@ def check_stats(r, tmp_path, name, every):
         assert 0 <= float(row["time"]) - float(row["tick_time"]) < delta + 1e-9
         assert int(row["count"]) == r.scene.world.count
         assert (row["image"] != "") == (k % every == 0)
-    if SCENES[name].energy_meaningful:  # energy on the written frames only
-        assert rows[-1]["energy"] != "" and rows[-2]["energy"] == ""
+    if SCENES[name].energy_meaningful:  # each row: the last energy measured and the state's time it measured
+        assert float(rows[-1]["energy_t"]) == float(rows[-1]["tick_time"])  # measured on the last (written) frame
         assert float(rows[-1]["energy"]) == pytest.approx(r.scene.world.energy()["total"], rel=1e-9)
+        if name == "springs":  # the world's energy(), on the written frames only
+            assert rows[-2]["energy_t"] == rows[0]["tick_time"]
+        else:  # the charges' pairs: a share a frame, here all of them each frame (150 charges)
+            assert all(row["energy_t"] == row["tick_time"] for row in rows)
     summary = json.loads((tmp_path / f"{name}_summary.json").read_text())
     assert summary["frames"] == 6 and summary["particles"] == r.scene.world.count
     assert summary["first_frame_s"] > 0
@@ -225,7 +229,10 @@ def test_fountain_emits_at_the_scripted_pointer(offscreen, tmp_path):
         assert abs(float(row["emit_x"]) - want[0]) < 0.25 and abs(float(row["emit_y"]) - want[1]) < 0.25
         assert int(row["gravity"]) == (1 if f < 7 else 0)
     assert int(r.rows[-1]["emitted"]) == sum(int(row["emitted_now"]) for row in r.rows)
-    assert int(r.rows[-1]["alive"]) == r.scene.world.count  # 10 frames at 30,000/s fill all 3,000
+    # 3,000 particles over a 2.3 s flight allow 1,300 /s, not the default 30,000: none is recycled in mid-air
+    assert r.scene.rate == r.scene.rates.high == pytest.approx(3000 / r.scene.flight_s)
+    assert r.scene.rate < Fountain.default_rate
+    assert int(r.rows[-1]["alive"]) == int(r.rows[-1]["emitted"]) < r.scene.world.count
 
 
 def test_fountain_recycles_oldest_first():
@@ -257,12 +264,16 @@ def test_fountain_emits_its_rate_per_simulated_second(offscreen):
     assert all(int(row["ticks"]) == cap for row in rows)  # the cap binds every frame
     emitted = int(rows[-1]["emitted"]) - int(rows[1]["emitted"])
     simulated = float(rows[-2]["tick_time"]) - float(rows[0]["tick_time"])  # emission lags a frame
-    assert emitted / simulated == pytest.approx(Fountain.default_rate, rel=0.01)
+    assert emitted / simulated == pytest.approx(r.scene.rate, rel=0.01)
     # honest slow motion: cap x 1 ms simulated per 1/60 s frame, the rest counted as dropped
     assert float(rows[-1]["sim_ratio"]) == pytest.approx(cap * 0.001 * 60, rel=0.01)  # remainders carried
     assert float(rows[-1]["dropped_time"]) == pytest.approx(30 * (1 / 60 - cap * 0.001), abs=1e-3)
-    assert r.app.time_line() == f"slow motion x{r.app.sim_ratio:.2f}, {r.app.dropped_ticks():,} ticks dropped"
-    assert r.app.time_line() in r.app.hud_lines()
+    # the HUD gives the recent drop rate (ticks per second of the clock) and what drops them, not a total
+    rate = 60 * (1 / 60 - cap * 0.001) / 0.001
+    assert float(rows[-1]["dropped_per_s"]) == pytest.approx(rate, rel=0.02)
+    assert r.app.time_lines() == [f"slow motion x{r.app.sim_ratio:.2f} (simulated / real)",
+                                  f"{r.app.dropped_rate():,.0f} ticks/s dropped (cap {cap}/frame)"]
+    assert set(r.app.time_lines()) <= set(r.app.hud_lines())
     assert r.summary["sim_ratio"] == pytest.approx(cap * 0.06, rel=0.02) and r.summary["dropped_time"] > 0
 
 
@@ -275,14 +286,15 @@ def test_charges_pointer_charge_follows_buttons_and_keys(offscreen, tmp_path):
     assert q == [0, s, s, -s, -s, 0, 0, s, s]
     assert float(r.rows[-1]["pointer_x"]) == pytest.approx(r.scene.view.to_world((0.6, 0.4))[0], abs=1e-5)
     assert r.scene.pointer.charge == s  # the world's generator, not only the stats
-    # the walls: a particle pushed out through the right border comes back inside, moving left
-    world, view = r.scene.world, r.scene.view
-    right = view.origin[0] + view.width
+    # the walls: a particle pushed out through the box's right border comes back inside, moving left
+    world = r.scene.world
+    (left, bottom), (right, top) = Charges.box
     world.respawn([3], [[right + 0.1, 0.0]], [[2.0, 0.5]])
     r.scene.after_simulate()
     assert world.positions()[3] == pytest.approx([right - 0.1, 0.0])
     assert world.velocities()[3] == pytest.approx([-2.0 * Charges.restitution, 0.5])
-    assert np.all(view.contains(world.positions(), margin=1e-9))
+    x = world.positions()
+    assert np.all((x >= [left, bottom]) & (x <= [right, top]))
 
 
 def test_springs_mouse_drags_the_network(offscreen, tmp_path):
