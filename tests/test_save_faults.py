@@ -43,7 +43,7 @@ world.save(warm)
 t0 = time.perf_counter()
 world.save(warm)
 print("ready", time.perf_counter() - t0, flush=True)
-deadline = time.perf_counter() + 60
+deadline = time.perf_counter() + 900  # only a guard against an orphan: the test kills it long before
 while time.perf_counter() < deadline:
     world.save(target)
 sys.exit(3)
@@ -58,21 +58,32 @@ def start_child(folder: Path, seed: int) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     return subprocess.Popen([sys.executable, "-c", CHILD, str(folder / "snap.npz"), str(folder / "warm.npz"),
                              str(seed), str(PARTICLES)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                            env=env, cwd=ROOT, text=True)
+                            env=env, cwd=ROOT)
 
 
-def wait_ready(child: subprocess.Popen, timeout: float = 120.0) -> float:
-    """The child's save time (s), once it has said it is ready."""
-    deadline, said = time.monotonic() + timeout, []
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([child.stdout], [], [], max(0.0, deadline - time.monotonic()))
-        line = child.stdout.readline() if ready else ""
-        if line.startswith("ready"):
-            return float(line.split()[1])
-        if not line:  # the child ended (or the time is up)
-            break
-        said.append(line)  # Taichi's banner
-    raise AssertionError(f"the child did not start (rc {child.poll()}, said {''.join(said)!r})")
+def kill_at_random_points(children, rng, timeout: float = 300.0) -> None:
+    """SIGKILL each child at a random point of its first saves: ``uniform(0, 2.5)`` times its own
+    save time after it said ``ready <seconds per save>`` (each child on its own clock)."""
+    pending = {child.stdout.fileno(): [child, b"", None] for child in children}  # child, output, kill time
+    deadline = time.monotonic() + timeout
+    while pending:
+        now = time.monotonic()
+        assert now < deadline, "a child did not start in time"
+        for fd, (child, _, kill_time) in list(pending.items()):
+            if kill_time is not None and now >= kill_time:
+                child.send_signal(signal.SIGKILL)
+                del pending[fd]
+        waiting = [fd for fd, (_, _, kill_time) in pending.items() if kill_time is None]
+        soonest = min([k for _, _, k in pending.values() if k is not None], default=now + 0.5)
+        readable, _, _ = select.select(waiting, [], [], max(0.0, min(soonest, deadline) - now))
+        for fd in readable:
+            entry = pending[fd]
+            chunk = os.read(fd, 4096)
+            assert chunk, f"a child ended before it was ready (rc {entry[0].wait()}): {entry[1]!r}"
+            entry[1] += chunk
+            for line in entry[1].decode(errors="replace").split("\n")[:-1]:  # whole lines only
+                if line.startswith("ready ") and entry[2] is None:
+                    entry[2] = time.monotonic() + rng.uniform(0.0, 2.5 * float(line.split()[1]))
 
 
 def which_snapshot(path, seeds) -> int | None:
@@ -110,10 +121,7 @@ def test_killed_saves_leave_the_old_or_the_new_file_and_one_temporary_at_most(tm
         batch = [(folder, seed + i) for i, folder in enumerate(slots) if seed + i <= KILLS]
         children = [(folder, s, start_child(folder, s)) for folder, s in batch]
         try:
-            for folder, s, child in children:
-                save_s = wait_ready(child)
-                time.sleep(rng.uniform(0.0, 2.5 * save_s))  # anywhere in the first saves
-                child.send_signal(signal.SIGKILL)
+            kill_at_random_points([child for _, _, child in children], rng)
         finally:
             for _, _, child in children:
                 child.kill()

@@ -16,21 +16,24 @@ each of them with bad values. The invariants, after every step:
 * a loaded world's state and settings equal the saved one's, and it continues bitwise like the
   original: it takes every later call too and must stay equal to A;
 * ``energy()`` and the divergence monitor (ticks, ``check_divergence``, ``check_finite``,
-  ``check_energy``) never raise anything but ``SimulationDiverged``, and raise it alike on every
-  world.
+  ``check_energy``) never raise anything but ``SimulationDiverged`` (``energy()`` not even that),
+  and give the same results on every world. These are rules, not invariants checked after every
+  step: an observation that builds a world's kernels (``energy()`` does) would hide the bugs of worlds
+  that have not built them yet, such as issue 17's loaded leapfrog world.
 
 Only the public API is used (``tq.World``, the generators of ``taichi_quantum``, ``save``/``load``).
 
-Cost: a new World compiles its kernels (seconds each here), so the examples share the pair A, B
-(one fixed topology with every generator kind); each example first brings them back to the same
-start through the public API (respawn, parameters, clock aligned to a multiple of every
-``check_every`` used, interpolation interval zero), so an example's outcome does not depend on the
-ones before it. A pair that grew (``add_particles``) cannot shrink and is replaced; a loaded world
-is new. So only some examples may add particles or load (drawn at the start of each).
+Cost: a new World allocates its fields and, for a structure not seen yet, compiles its kernels, so
+the examples share the pair A, B (one fixed topology with every generator kind); each example first
+brings them back to the same start through the public API (respawn, parameters, clock aligned to a
+multiple of every ``check_every`` used, interpolation interval zero), so an example's outcome does
+not depend on the ones before it. A pair that grew (``add_particles``) cannot shrink and is
+replaced; a loaded world is new. So only some examples may add particles or load (drawn at the
+start of each).
 
-CI runs ``TQ_STATEFUL_EXAMPLES`` examples (default 8) of up to ``TQ_STATEFUL_STEPS`` steps
+CI runs ``TQ_STATEFUL_EXAMPLES`` examples (default 20) of up to ``TQ_STATEFUL_STEPS`` steps
 (default 15). A long run, e.g. ``TQ_STATEFUL_EXAMPLES=2000 nice -n 10 pytest tests/test_stateful.py``,
-explores far more (docs/test_timing.md has the long run's count and time).
+explores far more (docs/reliability.md: the long runs, their counts, times and findings).
 """
 from __future__ import annotations
 
@@ -50,7 +53,7 @@ from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, pr
 
 import taichi_quantum as tq
 
-EXAMPLES = int(os.environ.get("TQ_STATEFUL_EXAMPLES", "8"))
+EXAMPLES = int(os.environ.get("TQ_STATEFUL_EXAMPLES", "20"))
 STEPS = int(os.environ.get("TQ_STATEFUL_STEPS", "15"))
 
 # -- the shared topology ----------------------------------------------------------------------------
@@ -103,7 +106,8 @@ TICK_DT = st.one_of(st.sampled_from([1 / 240, 1 / 120, 1 / 60, 1e-3, 0.02, 0.05]
 FRAME_DT = st.one_of(st.sampled_from([1 / 60, 1 / 30, 1 / 144, 1 / 240, 1e-3, 0.1, 0.25]), reals(1e-4, 0.3))
 DELTA = st.one_of(st.none(), st.sampled_from([1 / 240, 1 / 120, 1 / 60, 0.01]), reals(1e-3, 0.05))
 BAD_STEP = st.sampled_from([0.0, -0.01, math.nan, math.inf, -math.inf, "0.01", None, True, [0.01]])
-BAD_REAL = st.sampled_from([math.nan, math.inf, -math.inf, "1.0", None, True, [1.0, 2.0], object()])
+BAD_REAL = st.sampled_from([math.nan, math.inf, -math.inf, "1.0", None, True, [1.0, 2.0, 3.0], object()])  # no
+# generator has 3 entries: a list is the wrong length for every per-entry parameter
 BAD_NONNEG = st.one_of(BAD_REAL, st.sampled_from([-1.0, -1e-9]))
 BAD_COUNT = st.sampled_from([0, -1, 1.5, True, "3", None, 2.0])
 BAD_VECTOR = st.sampled_from([[0.0], [0.0, 0.0, 0.0], [math.nan, 0.0], [0.0, math.inf], "down", None, [[0.0, 1.0]],
@@ -301,11 +305,8 @@ class PublicApi(RuleBasedStateMachine):
         for index, world in enumerate(self.live[1:], 1):
             assert differences(fingerprint(world), mine) == [], f"world {index} differs from A"
 
-    @invariant()
-    def energy_agrees(self):
-        results = [outcome(lambda w: w.energy(), world) for world in self.live]
-        assert all(r == results[0] for r in results)
-        assert results[0][0] == "ok"  # energy() never raises, not even SimulationDiverged
+    # energy() is a rule, not an invariant: it builds a world's stages (lazily), and calling it after
+    # every step would hide bugs of worlds whose stages were never built (issue 17's crash).
 
     # -- the clock ---------------------------------------------------------------------------------
     @rule(dt=TICK_DT)
@@ -567,6 +568,11 @@ class PublicApi(RuleBasedStateMachine):
         self.everywhere(lambda w: getattr(w, which)())
 
     @rule()
+    def energy(self):
+        result = self.everywhere(lambda w: w.energy())
+        assert result[0] == "ok"  # energy() never raises, not even SimulationDiverged
+
+    @rule()
     def reset_energy_reference(self):
         self.everywhere(lambda w: w.reset_energy_reference())
 
@@ -594,10 +600,13 @@ def test_public_api_state_machine(pool, tmp_path):
     """The machine of the module docstring, ``TQ_STATEFUL_EXAMPLES`` examples."""
     stats = new_stats()
     began = time.perf_counter()
-    run_state_machine_as_test(machine_class(pool, tmp_path, stats), settings=settings(
-        max_examples=EXAMPLES, stateful_step_count=STEPS, deadline=None, database=None,
-        suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much]))
-    print(f"state machine: {stats}, {pool.built} worlds built in all, {time.perf_counter() - began:.0f} s")
+    try:
+        run_state_machine_as_test(machine_class(pool, tmp_path, stats), settings=settings(
+            max_examples=EXAMPLES, stateful_step_count=STEPS, deadline=None, database=None,
+            suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much]))
+    finally:  # examples counts the shrinking ones too when it failed
+        print(f"state machine: {stats}, {pool.built} worlds built in all, {time.perf_counter() - began:.0f} s",
+              flush=True)
     assert stats["examples"] >= min(EXAMPLES, 1)
     assert stats["refused"] > 0
 
@@ -607,7 +616,6 @@ def run_script(machine, steps) -> None:
         for step in steps:
             step(machine)
             machine.worlds_agree()
-            machine.energy_agrees()
     finally:
         machine.teardown()
 
@@ -622,6 +630,7 @@ def test_scripted_divergence_and_load(pool, tmp_path):
         lambda m: m.everywhere(lambda w: setattr(w.generators[1], "stiffness", 1e7)),
         lambda m: m.run(30, 0.05),  # blows up
         lambda m: m.check("check_finite"),
+        lambda m: m.energy(),
         lambda m: m.save_and_load(1),
         lambda m: m.tick(0.05),
         lambda m: m.everywhere(lambda w: w.respawn(np.arange(N0), X0, V0)),
@@ -653,6 +662,7 @@ def test_scripted_leapfrog_load_then_change(pool, tmp_path):
         lambda m: m.damping_bad(math.nan),
         lambda m: m.check("check_divergence"),
         lambda m: m.simulate(0.25),
+        lambda m: m.energy(),
         assert_four_worlds,
     ])
     assert stats["refused"] == 1 and stats["loads"] == 2
