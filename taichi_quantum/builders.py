@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from .forces import GENERATORS, FixedSpring
+from .forces import GENERATORS, FixedSpring, Spring
 from .world import World
 
 #: The engine's default tick (s): ``World(delta=...)``'s default, 240 Hz.
@@ -87,6 +87,22 @@ def highest_frequency(rest_pos: np.ndarray, pairs: np.ndarray, masses=1.0, stiff
         betas.append(beta)
         basis.append(w / beta)
     return math.sqrt(stiffness * max(top, 0.0))
+
+
+def hanging_sheet(side: int, stiffness_per_mass: float, integrator: str = "implicit_euler", seed: int = 0,
+                  **world_kwargs) -> World:
+    """The implicit solver's benchmark sheet: ``side x side`` unit masses 1 m apart, structural and
+    shear springs of ``k = stiffness_per_mass`` (N/m on 1 kg), the top row held by fixed springs
+    at their places, random initial velocities (standard normal, m/s), gravity on, 2-D."""
+    x = sheet_positions(side, side)
+    world = World(capacity=side * side, dim=2, integrator=integrator, **world_kwargs)
+    v = np.random.default_rng(seed).standard_normal(x.shape)
+    top = np.arange(side)
+    v[top] = 0.0
+    world.add_particles(x, v, masses=1.0)
+    world.add(Spring(sheet_springs(side), stiffness=stiffness_per_mass))
+    world.add(FixedSpring(top, anchors=x[top], stiffness=stiffness_per_mass))
+    return world
 
 
 def oscillator_bank(w, integrator: str = "rk4", x0=(1.0, 0.0), **world_kwargs) -> tuple[World, np.ndarray]:

@@ -215,8 +215,8 @@ def test_bad_solver_settings_rejected(make_world, name, value, error):
 
 # -- compressed springs ---------------------------------------------------------------------------
 def _jacobian_probe(world, gen):
-    """A kernel computing (dF/dx) dx through the generator's jacobian_apply for every particle (the
-    code twin the world's kernels are compiled from, over the world's argument pack)."""
+    """A kernel computing (dF/dx) dx through the generator's prepare_jacobian and jacobian_apply for
+    every particle (the code twin the world's kernels are compiled from, over the world's pack)."""
     dim, real = world.dim, RUNTIME.real
     stages = world.stages
     twin = stages.code.generators[world.generators.index(gen)]
@@ -225,6 +225,7 @@ def _jacobian_probe(world, gen):
 
     @ti.kernel
     def probe(d: stages.code.pack_type, n: ti.i32, dx: ti.types.ndarray(vec, 1), out: ti.types.ndarray(vec, 1)):
+        twin.prepare_jacobian(d, 0, False)  # the Jacobians at x, as an implicit tick's set-up takes them
         for i in range(n):
             out[i] = twin.jacobian_apply(d, i, dx, 0)
 

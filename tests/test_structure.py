@@ -6,7 +6,8 @@ import pytest
 import taichi_quantum as tq
 from taichi_quantum import fingerprint
 from taichi_quantum.builders import every_generator_world
-from taichi_quantum.integrators import REGISTRY, cg
+from taichi_quantum.integrators import REGISTRY
+from taichi_quantum.integrators.cg_kernels import cg_kernels
 from taichi_quantum.integrators.stages import _CODE
 
 from pathlib import Path
@@ -38,7 +39,7 @@ def test_a_second_world_of_the_same_structure_compiles_nothing(integrator):
         assert _compiled(kernels.run_serial) == compiled["serial"]
         assert _compiled(code.energy) == compiled["energy"]
         if integrator == "implicit_euler":
-            assert _compiled(cg.cg_kernels(code).iterate) == 1
+            assert _compiled(cg_kernels(code).run_serial) == 1
 
 
 def test_another_structure_gets_its_own_code():

@@ -25,9 +25,10 @@ call, all taking the pack ``d`` first; a generator reads its own arrays through
   kicks' extrapolated or iterated velocities), and a fused loop (no coupled generator) never calls it.
 * ``potential(d, i)``: particle ``i``'s share of the generator's potential energy at row 0 (a pair
   energy is split half to each end).
-* springs only: ``jacobian_apply(d, i, dx, s)`` and ``jacobian_diagonal(d, i, s)``, the (clamped)
-  force Jacobian applied to a displacement array and its diagonal block, gathered the same way; the
-  ``implicit_euler`` integrator uses them matrix-free.
+* springs only: ``prepare_jacobian(d, s, serial)`` (each spring's clamped force Jacobian, once per
+  implicit tick), then ``jacobian_apply(d, i, dx, s)`` and ``jacobian_diagonal(d, i, s)``, that
+  Jacobian applied to a displacement array and its diagonal block, gathered the same way; the
+  ``implicit_euler`` integrator uses them without assembling a matrix.
 
 The kernels are compiled from a *code twin* of the first generator of a structure
 (:meth:`ForceGenerator.code_twin`: its class, slot, precision, dimension and ``static_code()``, no
@@ -130,7 +131,7 @@ def _view_type(names: tuple):
 
 
 #: The kinds of registry arrays: the element type from the world's precision and dimension.
-ARRAY_KINDS = ("real", "int", "vector")
+ARRAY_KINDS = ("real", "int", "vector", "matrix")
 
 
 class ForceGenerator:
@@ -197,12 +198,14 @@ class ForceGenerator:
 
     def _array(self, name: str, length: int, kind: str = "real") -> None:
         """Allocate the registry array ``name`` of ``length`` elements (at least one) of ``kind``
-        (``ARRAY_KINDS``: the world's real type, i32, or a vector of ``dim`` reals)."""
+        (``ARRAY_KINDS``: the world's real type, i32, a vector of ``dim`` reals or a ``dim x dim``
+        matrix)."""
         self._arrays[name] = ti.ndarray(self._element(kind), max(1, length))
         self._kinds[name] = kind
 
     def _element(self, kind: str):
-        return {"real": self._real, "int": ti.i32, "vector": vector_type(self._dim, self._real)}[kind]
+        return {"real": self._real, "int": ti.i32, "vector": vector_type(self._dim, self._real),
+                "matrix": ti.types.matrix(self._dim, self._dim, self._real)}[kind]
 
     def _write(self, name: str, values) -> None:
         """Copy ``values`` into the array ``name`` (converted to its type; shorter is zero-padded)."""

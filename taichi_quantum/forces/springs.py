@@ -130,6 +130,7 @@ class Spring(SpringLaw):
         self._array("first", m, "int")
         self._array("second", m, "int")
         self._array("pair_force", m, "vector")
+        self._array("jac", m, "matrix")  # each spring's clamped Jacobian, per implicit tick
         # CSR adjacency: entries offsets[i]..offsets[i+1] are particle i's springs: the other end,
         # the spring, and the spring signed for the gather of pair_force (k when i is the first end,
         # -1 - k when it is the second).
@@ -191,15 +192,23 @@ class Spring(SpringLaw):
         return f
 
     @ti.func
+    def prepare_jacobian(self, d: ti.template(), s, serial: ti.template()):
+        """jac[k] = spring k's clamped Jacobian at the positions of row s, once per implicit tick (the
+        CG iterations then only read it). Taken from the first end; from the second it is the same
+        bits (the law's Jacobian is even in d: the norm, u u^T and rest/|d| do not change sign)."""
+        p = ti.static(self.view(d))
+        ti.loop_config(serialize=serial)
+        for k in range(p.first.shape[0]):
+            p.jac[k] = self.spring_jacobian(p, d.x[s, p.first[k]] - d.x[s, p.second[k]], k)
+
+    @ti.func
     def jacobian_apply(self, d: ti.template(), i, dx: ti.template(), s):
-        """(dF_i/dx) dx: the clamped Jacobian of particle i's springs (positions of row s) applied to
-        the displacement array ``dx`` (one vector per particle), gathered over i's springs."""
+        """(dF_i/dx) dx: the clamped Jacobian of particle i's springs (``prepare_jacobian`` at row s)
+        applied to the displacement array ``dx`` (one vector per particle), gathered over i's springs."""
         p = ti.static(self.view(d))
         f = ti.Vector.zero(self._real, self._dim)
         for e in range(p.offsets[i], p.offsets[i + 1]):
-            j = p.other[e]
-            jac = self.spring_jacobian(p, d.x[s, i] - d.x[s, j], p.spring_of[e])
-            f += jac @ (dx[i] - dx[j])
+            f += p.jac[p.spring_of[e]] @ (dx[i] - dx[p.other[e]])
         return f
 
     @ti.func
@@ -208,7 +217,7 @@ class Spring(SpringLaw):
         p = ti.static(self.view(d))
         jac = ti.Matrix.zero(self._real, self._dim, self._dim)
         for e in range(p.offsets[i], p.offsets[i + 1]):
-            jac += self.spring_jacobian(p, d.x[s, i] - d.x[s, p.other[e]], p.spring_of[e])
+            jac += p.jac[p.spring_of[e]]
         return jac
 
     @ti.func
@@ -264,12 +273,15 @@ class FixedSpring(SpringLaw):
         self._declare_law(m)
         self._array("entry", m, "int")
         self._array("offsets", capacity + 1, "int")
+        self._array("particle", m, "int")
+        self._array("jac", m, "matrix")  # each spring's clamped Jacobian, per implicit tick
         self._capacity = capacity
 
     def _upload(self):
         offsets, order = incidence(self._ids, self._capacity)
         self._write("offsets", offsets)
         self._write("entry", order)
+        self._write("particle", self._ids)
         self._write_anchors()
         self._write_law()
 
@@ -289,8 +301,16 @@ class FixedSpring(SpringLaw):
         return f
 
     @ti.func
+    def prepare_jacobian(self, d: ti.template(), s, serial: ti.template()):
+        """jac[k] = fixed spring k's clamped Jacobian at the positions of row s (once per implicit tick)."""
+        p = ti.static(self.view(d))
+        ti.loop_config(serialize=serial)
+        for k in range(p.particle.shape[0]):
+            p.jac[k] = self.spring_jacobian(p, d.x[s, p.particle[k]] - p.anchor[k], k)
+
+    @ti.func
     def jacobian_apply(self, d: ti.template(), i, dx: ti.template(), s):
-        """(dF_i/dx) dx for particle i's fixed springs (positions of row s); see :class:`Spring`."""
+        """(dF_i/dx) dx for particle i's fixed springs (``prepare_jacobian`` at row s); see :class:`Spring`."""
         return self.jacobian_diagonal(d, i, s) @ dx[i]
 
     @ti.func
@@ -299,8 +319,7 @@ class FixedSpring(SpringLaw):
         p = ti.static(self.view(d))
         jac = ti.Matrix.zero(self._real, self._dim, self._dim)
         for e in range(p.offsets[i], p.offsets[i + 1]):
-            k = p.entry[e]
-            jac += self.spring_jacobian(p, d.x[s, i] - p.anchor[k], k)
+            jac += p.jac[p.entry[e]]
         return jac
 
     @ti.func

@@ -45,17 +45,13 @@ are allocated on the first implicit tick and dropped by ``World.close()``. The k
 once per structure (``cg_kernels``), like the tick kernels.
 """
 
-import functools
 import math
 import warnings
 
-import taichi as ti
-
 from .. import _checks
 from ..errors import ConvergenceWarning, SolverNotConverged
-
-#: Particles per block of the deterministic dot-product reduction.
-BLOCK = 64
+from .cg_kernels import (CONV, DONE, FAIL_ITERS, FAIL_RES, FAIL_TICK, FAILS, ITERS, RESID, STOP, STOP_NON_FINITE,
+                         STOP_RAISE, TICKS_DONE, cg_kernels, scratch_arrays, scratch_pack_type)
 
 ON_FAILURE = ("warn", "raise")
 
@@ -146,210 +142,68 @@ class ImplicitSolver:
         self._arrays = None
 
     def _allocate(self, state) -> None:
-        real, dim, cap = state.real, state.dim, state.capacity
-        vec, mat = ti.types.vector(dim, real), ti.types.matrix(dim, dim, real)
-        arrays = {f"cg_{name}": ti.ndarray(vec, cap) for name in ("dv", "r", "z", "p", "q")}
-        arrays["cg_precond"] = ti.ndarray(mat, cap)
-        arrays.update({f"cg_{name}": ti.ndarray(real, cap) for name in ("w_a", "w_b")})
-        arrays.update({f"cg_{name}": ti.ndarray(real, (cap + BLOCK - 1) // BLOCK) for name in ("part_a", "part_b")})
-        arrays["cg_scalars"] = ti.ndarray(real, len(SCALARS))
-        self._arrays = _solver_pack_type(dim, real)(**arrays)
+        arrays = scratch_arrays(state.capacity, state.dim, state.real)
+        self._arrays = scratch_pack_type(state.dim, state.real)(**arrays)
+        self._stats = arrays["cg_stats"]
 
-    def _kernels_of(self, stages):
+    # -- a batch of ticks --------------------------------------------------------------------------
+    def solve(self, stages, ctx, ticks: int) -> int:
+        """Run ``ticks`` implicit ticks (see the module docstring and ``cg_kernels``), from tick
+        number ``ctx.tick + 1``; returns how many were applied. Fewer than ``ticks`` means the next
+        one's system was not finite (the state had already blown up: the caller reports the
+        divergence). A tick that did not converge warns (:class:`ConvergenceWarning`, once per batch
+        with the last such tick) or, with ``on_failure="raise"``, stops the batch there and raises
+        :class:`SolverNotConverged` (the ticks before it stay applied)."""
         if self._arrays is None:
             self._allocate(stages.state)
-        return cg_kernels(stages.code)
+        kern = cg_kernels(stages.code)
+        d, c, n, h = stages.data, self._arrays, ctx.n, ctx.dt
+        raising = int(self._on_failure == "raise")
+        kern.start_batch(c)
+        if stages.serial:
+            kern.run_serial(d, c, n, h, h * h, ctx.damp, ticks, self._tolerance, self._max_iterations, raising)
+            stats = self._stats.to_numpy()
+        else:
+            stats = self._parallel_batch(kern, d, c, ctx, ticks, raising)
+        return self._report(stats, ctx.tick)
 
-    # -- one tick ----------------------------------------------------------------------------------
-    def solve(self, stages, ctx, tick: int) -> bool:
-        """Solve tick number ``tick``'s system by CG and apply it (see the module docstring).
-        Returns False, without applying anything, when the system is not finite (the state had
-        already blown up: the caller reports the divergence)."""
-        kern = self._kernels_of(stages)
-        d, c = stages.data, self._arrays
-        n, dt = ctx.n, ctx.dt
-        b_norm = kern.setup(d, c, n, dt)
-        iterations, residual = 0, 0.0
-        if not math.isfinite(b_norm):
-            residual = math.nan
-        elif b_norm > 0:
-            residual = 1.0
-            while iterations < self._max_iterations and residual > self._tolerance:
-                residual = kern.iterate(d, c, n, dt * dt)
-                iterations += 1
-                if not math.isfinite(residual):
-                    break
-        converged = residual <= self._tolerance
-        self.iterations, self.residual, self.converged = iterations, residual, converged
-        if not converged:
-            self.failures += 1
-        if not math.isfinite(residual):
-            # The system itself is not finite (the forces overflowed): applying the last iterate
-            # would freeze an absurd state, so this is a divergence, not a slow solve.
-            return False
-        if not converged and self._on_failure == "raise":
+    def _parallel_batch(self, kern, d, c, ctx, ticks: int, raising: int):
+        """One launch per stage; the convergence flag is read back after a chunk of iterations (the
+        last tick's count, doubling while more are due; iterations past convergence are no-ops)."""
+        n, h, tol, cap = ctx.n, ctx.dt, self._tolerance, self._max_iterations
+        for tick in range(ticks):
+            kern.setup_kernel(d, c, n, h, tol)
+            stats, launched, chunk = self._stats.to_numpy(), 0, max(1, self.iterations)
+            while not stats[DONE] and launched < cap:
+                for _ in range(min(chunk, cap - launched)):
+                    kern.iterate_kernel(d, c, n, h * h, tol, cap)
+                launched += min(chunk, cap - launched)
+                chunk *= 2
+                stats = self._stats.to_numpy()
+            kern.finish_kernel(d, c, n, h, ctx.damp, tol, raising, tick)
+            stats = self._stats.to_numpy()
+            self.iterations = int(stats[ITERS])
+            if stats[STOP]:
+                break
+        return stats
+
+    def _report(self, stats, first_tick: int) -> int:
+        """Take the batch's statistics back, warn or raise for the ticks that did not converge."""
+        stop = int(stats[STOP])
+        self.iterations, self.converged = int(stats[ITERS]), bool(stats[CONV])
+        self.residual = math.nan if stop == STOP_NON_FINITE else float(stats[RESID])
+        self.failures += int(stats[FAILS])
+        done = int(stats[TICKS_DONE])
+        iterations, residual = int(stats[FAIL_ITERS]), float(stats[FAIL_RES])
+        tick = first_tick + 1 + int(stats[FAIL_TICK])
+        if stop == STOP_RAISE:
             raise SolverNotConverged(iterations, residual, self._tolerance)
-        kern.apply(d, c, n, dt, ctx.damp)
-        if not converged:
+        failed = int(stats[FAILS]) - (stop == STOP_NON_FINITE)
+        if failed > 0:
+            more = f" ({failed} ticks of this batch did not converge)" if failed > 1 else ""
             warnings.warn(f"implicit_euler: CG stopped at relative residual {residual:.3g} after {iterations} "
-                          f"iterations (tolerance {self._tolerance:.3g}) at tick {tick}; the tick "
-                          "used the last iterate", ConvergenceWarning, stacklevel=5)
-        return True
+                          f"iterations (tolerance {self._tolerance:.3g}) at tick {tick}; the tick used the last "
+                          f"iterate{more}", ConvergenceWarning, stacklevel=5)
+        return done
 
 
-#: The 0-d values of the solve, in the solver's ``scalars`` array: rz = r.z, rr = r.r, bb = b.b,
-#: alpha, beta.
-SCALARS = ("rz", "rr", "bb", "alpha", "beta")
-RZ, RR, BB, ALPHA, BETA = range(len(SCALARS))
-
-
-@functools.lru_cache(maxsize=None)
-def _solver_pack_type(dim: int, real):
-    """The scratch arrays of the CG solve: dv (solution), r (residual), z (preconditioned
-    residual), p (search direction), q (A p; the velocity copy during set-up), precond (inverse
-    diagonal blocks), w_a/w_b (per-particle dot-product terms), part_a/part_b (block sums) and
-    ``scalars`` (``SCALARS``), each named ``cg_<name>`` (an argument pack's member names are kernel
-    argument names: a local variable of the same name in a kernel would clash)."""
-    vec, mat = ti.types.vector(dim, real), ti.types.matrix(dim, dim, real)
-    types = {f"cg_{name}": ti.types.ndarray(vec, 1) for name in ("dv", "r", "z", "p", "q")}
-    types["cg_precond"] = ti.types.ndarray(mat, 1)
-    types.update({f"cg_{name}": ti.types.ndarray(real, 1) for name in ("w_a", "w_b", "part_a", "part_b", "scalars")})
-    return ti.types.argpack(**types)
-
-
-#: structure key -> its :class:`_CGKernels`.
-_CG_KERNELS: dict = {}
-
-
-def cg_kernels(code) -> "_CGKernels":
-    """The CG kernels of the structure of ``code`` (a ``StageCode``), built once per structure."""
-    kernels = _CG_KERNELS.get(code.key)
-    if kernels is None:
-        if any(k[0] != code.key[0] for k in _CG_KERNELS):
-            _CG_KERNELS.clear()  # compiled for an earlier tq.init: Taichi has dropped them
-        kernels = _CG_KERNELS[code.key] = _CGKernels(code)
-    return kernels
-
-
-@ti.data_oriented
-class _CGKernels:
-    """The three kernels of an implicit tick, specialised for one structure's generators: ``setup``
-    (right-hand side, preconditioner, first direction), ``iterate`` (one CG iteration; returns the
-    relative residual) and ``apply`` (the velocity and position update). Each takes the world's
-    pack ``d`` and the solver's scratch pack ``c``."""
-
-    def __init__(self, code):
-        self.real, self.dim = code.real, code.dim
-        self.generators = code.generators
-        self.implicit = tuple(g for g in code.generators if hasattr(g, "jacobian_apply"))
-        self._build(code.pack_type, _solver_pack_type(code.dim, code.real))
-
-    @ti.func
-    def stiffness_apply(self, d: ti.template(), i, dx: ti.template()):
-        """(K dx)_i over the implicit generators, at the positions of row 0."""
-        kp = ti.Vector.zero(self.real, self.dim)
-        for gen in ti.static(self.implicit):
-            kp += gen.jacobian_apply(d, i, dx, 0)
-        return kp
-
-    @ti.func
-    def block_sums(self, c: ti.template(), n):
-        """Deterministic sums of w_a and w_b: per block in index order, into part_a/part_b."""
-        for b in range((n + BLOCK - 1) // BLOCK):
-            sa = ti.cast(0.0, self.real)
-            sb = ti.cast(0.0, self.real)
-            for i in range(b * BLOCK, ti.min(n, (b + 1) * BLOCK)):
-                sa += c.cg_w_a[i]
-                sb += c.cg_w_b[i]
-            c.cg_part_a[b] = sa
-            c.cg_part_b[b] = sb
-
-    @ti.func
-    def total(self, n, part: ti.template()):
-        """Sum of the block sums in index order (call from a one-iteration loop: one thread)."""
-        s = ti.cast(0.0, self.real)
-        for b in range((n + BLOCK - 1) // BLOCK):
-            s += part[b]
-        return s
-
-    def _build(self, Pack, Scratch) -> None:
-        # closures, so that the annotations are this structure's pack types
-        cg = self
-
-        @ti.kernel
-        def setup(d: Pack, c: Scratch, n: ti.i32, h: float) -> float:
-            """b = h (F0 + h K v0) (zero on fixed particles), dv = 0, r = b, z = p = P^-1 r; returns |b|."""
-            for i in range(n):
-                c.cg_q[i] = d.v[0, i]
-                c.cg_dv[i] = ti.Vector.zero(cg.real, cg.dim)
-            for i in range(n):
-                b = ti.Vector.zero(cg.real, cg.dim)
-                pinv = ti.Matrix.identity(cg.real, cg.dim)
-                if d.inv_mass[i] > 0:
-                    m = 1.0 / d.inv_mass[i]
-                    force = m * d.gravity[0]
-                    for gen in ti.static(cg.generators):
-                        force += gen.force(d, i, d.x[0, i], d.v[0, i], 0)
-                    b = h * (force + h * cg.stiffness_apply(d, i, c.cg_q))
-                    diag = m * ti.Matrix.identity(cg.real, cg.dim)
-                    for gen in ti.static(cg.implicit):
-                        diag -= h * h * gen.jacobian_diagonal(d, i, 0)
-                    pinv = diag.inverse()
-                z = pinv @ b
-                c.cg_precond[i] = pinv
-                c.cg_r[i] = b
-                c.cg_z[i] = z
-                c.cg_p[i] = z
-                c.cg_w_a[i] = b.dot(z)
-                c.cg_w_b[i] = b.dot(b)
-            cg.block_sums(c, n)
-            for _ in range(1):
-                c.cg_scalars[RZ] = cg.total(n, c.cg_part_a)
-                c.cg_scalars[BB] = cg.total(n, c.cg_part_b)
-                c.cg_scalars[RR] = c.cg_scalars[BB]
-            return ti.sqrt(c.cg_scalars[BB])
-
-        @ti.kernel
-        def iterate(d: Pack, c: Scratch, n: ti.i32, h2: float) -> float:
-            """One preconditioned CG iteration; returns |r| / |b| after it."""
-            for i in range(n):
-                ap = c.cg_p[i]  # identity rows of fixed particles (p is zero there)
-                if d.inv_mass[i] > 0:
-                    ap = c.cg_p[i] / d.inv_mass[i] - h2 * cg.stiffness_apply(d, i, c.cg_p)
-                c.cg_q[i] = ap
-                c.cg_w_a[i] = c.cg_p[i].dot(ap)
-                c.cg_w_b[i] = 0.0
-            cg.block_sums(c, n)
-            for _ in range(1):
-                pq = cg.total(n, c.cg_part_a)
-                # p.Ap > 0 for p != 0 (A is SPD); otherwise stop moving and let the residual report it
-                c.cg_scalars[ALPHA] = c.cg_scalars[RZ] / pq if pq > 0 else 0.0
-            for i in range(n):
-                alpha = c.cg_scalars[ALPHA]
-                c.cg_dv[i] += alpha * c.cg_p[i]
-                r = c.cg_r[i] - alpha * c.cg_q[i]
-                z = c.cg_precond[i] @ r
-                c.cg_r[i] = r
-                c.cg_z[i] = z
-                c.cg_w_a[i] = r.dot(z)
-                c.cg_w_b[i] = r.dot(r)
-            cg.block_sums(c, n)
-            for _ in range(1):
-                rz = cg.total(n, c.cg_part_a)
-                c.cg_scalars[BETA] = rz / c.cg_scalars[RZ] if c.cg_scalars[RZ] > 0 else 0.0
-                c.cg_scalars[RZ] = rz
-                c.cg_scalars[RR] = cg.total(n, c.cg_part_b)
-            for i in range(n):
-                c.cg_p[i] = c.cg_z[i] + c.cg_scalars[BETA] * c.cg_p[i]
-            return ti.sqrt(c.cg_scalars[RR] / c.cg_scalars[BB])
-
-        @ti.kernel
-        def apply(d: Pack, c: Scratch, n: ti.i32, h: float, damp: float):
-            """v1 = v0 + dv, x += h v1, v = damp v1 (fixed particles stay)."""
-            for i in range(n):
-                if d.inv_mass[i] > 0:
-                    v1 = d.v[0, i] + c.cg_dv[i]
-                    d.x[0, i] += h * v1
-                    d.v[0, i] = damp * v1
-
-        self.setup, self.iterate, self.apply = setup, iterate, apply

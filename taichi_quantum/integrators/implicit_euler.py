@@ -9,7 +9,8 @@ class ImplicitEuler(Integrator):
     settings and statistics in ``World.solver`` (see :mod:`taichi_quantum.integrators.cg`).
 
     R(w) = 1 / (1 - w): |lambda| = 1/sqrt(1 + z^2) < 1, stable (and damping) for every step.
-    Each tick's convergence test runs on the host, so ticks are launched one by one."""
+    The CG iterations and their convergence test run on the device: a serial world runs a whole
+    ``run()`` of implicit ticks in one launch (see :mod:`~taichi_quantum.integrators.cg_kernels`)."""
 
     name, order, force_evals, implicit, stability_limit = "implicit_euler", 1, 1, True, float("inf")
 
@@ -23,7 +24,5 @@ class ImplicitEuler(Integrator):
         return math.inf
 
     def advance(self, st, ctx, ticks):
-        for done in range(ticks):
-            if not ctx.solver.solve(st, ctx, ctx.tick + done + 1):
-                return StepFailure(done)
-        return None
+        done = ctx.solver.solve(st, ctx, ticks)
+        return None if done == ticks else StepFailure(done)

@@ -1,0 +1,313 @@
+"""The kernels of the implicit solve (``cg``): conjugate gradients on the device.
+
+Compiled once per structure (``cg_kernels``), over the world's pack ``d`` and the solver's scratch
+pack ``c``. The iterations and their convergence test run on the device:
+
+* a **serial** world runs a whole batch of implicit ticks in one launch (``run_serial``): each tick
+  sets up its system, iterates CG until ``|r| <= tolerance |b|`` or ``max_iterations`` in a loop
+  inside the kernel, records its statistics and applies its step; a tick whose system is not
+  finite (or that did not converge, with ``on_failure="raise"``) stops the batch unapplied. The
+  host reads the statistics back once per batch.
+* a **parallel** world keeps one launch per parallel stage: ``setup`` per tick, then ``iterate``
+  launches, each a no-op once the device-side convergence flag is set, with the flag read back only
+  after a chunk of launches (as many as the last tick needed, doubling while more are due), then
+  ``finish``. The no-op launches change nothing, so the bits do not depend on the chunking.
+
+Both run the same ``ti.func`` bodies, so a tick computes the same bits alone or in a batch.
+"""
+import functools
+
+import taichi as ti
+
+#: Particles per block of the deterministic dot-product reduction.
+BLOCK = 64
+
+#: The 0-d values of the solve, in the solver's ``cg_scalars`` array.
+SCALARS = ("rz", "rr", "bb", "alpha", "beta")
+RZ, RR, BB, ALPHA, BETA = range(len(SCALARS))
+
+#: The statistics the host reads back (``cg_stats``, in the world's real type: exact integers):
+#: the last tick's iterations, residual, converged (0/1) and device-side done flag; in the batch:
+#: the ticks that did not converge, why it stopped (``STOP_*``) and at which tick (0-based), the
+#: last non-converged tick's index, iterations and residual, and the ticks applied.
+STATS = ("iterations", "residual", "converged", "done", "failures", "stop", "stop_tick", "fail_tick",
+         "fail_iterations", "fail_residual", "ticks_done")
+ITERS, RESID, CONV, DONE, FAILS, STOP, STOP_TICK, FAIL_TICK, FAIL_ITERS, FAIL_RES, TICKS_DONE = range(len(STATS))
+STOP_NONE, STOP_NON_FINITE, STOP_RAISE = 0, 1, 2
+
+
+@functools.lru_cache(maxsize=None)
+def scratch_pack_type(dim: int, real):
+    """The scratch arrays of the CG solve: dv (solution), r (residual), z (preconditioned
+    residual), p (search direction), q (A p; the velocity copy during set-up), precond (inverse
+    diagonal blocks), w_a/w_b (per-particle dot-product terms), part_a/part_b (block sums),
+    ``scalars`` (``SCALARS``) and ``stats`` (``STATS``), each named ``cg_<name>`` (an argument
+    pack's member names are kernel argument names: a local variable of the same name would clash)."""
+    vec, mat = ti.types.vector(dim, real), ti.types.matrix(dim, dim, real)
+    types = {f"cg_{name}": ti.types.ndarray(vec, 1) for name in ("dv", "r", "z", "p", "q")}
+    types["cg_precond"] = ti.types.ndarray(mat, 1)
+    for name in ("w_a", "w_b", "part_a", "part_b", "scalars", "stats"):
+        types[f"cg_{name}"] = ti.types.ndarray(real, 1)
+    return ti.types.argpack(**types)
+
+
+def scratch_arrays(capacity: int, dim: int, real) -> dict:
+    """Fresh scratch arrays for ``scratch_pack_type`` (zero-filled)."""
+    vec, mat = ti.types.vector(dim, real), ti.types.matrix(dim, dim, real)
+    arrays = {f"cg_{name}": ti.ndarray(vec, capacity) for name in ("dv", "r", "z", "p", "q")}
+    arrays["cg_precond"] = ti.ndarray(mat, capacity)
+    arrays.update({f"cg_{name}": ti.ndarray(real, capacity) for name in ("w_a", "w_b")})
+    blocks = (capacity + BLOCK - 1) // BLOCK
+    arrays.update({f"cg_{name}": ti.ndarray(real, blocks) for name in ("part_a", "part_b")})
+    arrays["cg_scalars"] = ti.ndarray(real, len(SCALARS))
+    arrays["cg_stats"] = ti.ndarray(real, len(STATS))
+    return arrays
+
+
+#: structure key -> its :class:`CGKernels`.
+_CG_KERNELS: dict = {}
+
+
+def cg_kernels(code) -> "CGKernels":
+    """The CG kernels of the structure of ``code`` (a ``StageCode``), built once per structure."""
+    kernels = _CG_KERNELS.get(code.key)
+    if kernels is None:
+        if any(k[0] != code.key[0] for k in _CG_KERNELS):
+            _CG_KERNELS.clear()  # compiled for an earlier tq.init: Taichi has dropped them
+        kernels = _CG_KERNELS[code.key] = CGKernels(code)
+    return kernels
+
+
+@ti.data_oriented
+class CGKernels:
+    """The implicit tick's kernels for one structure (see the module docstring)."""
+
+    def __init__(self, code):
+        self.real, self.dim, self.serial = code.real, code.dim, code.serial
+        self.generators = code.generators
+        self.implicit = tuple(g for g in code.generators if hasattr(g, "jacobian_apply"))
+        self.non_finite = code.non_finite
+        self._build(code.pack_type, scratch_pack_type(code.dim, code.real))
+
+    # -- the pieces of a tick ------------------------------------------------------------------------
+    @ti.func
+    def stiffness_apply(self, d: ti.template(), i, dx: ti.template()):
+        """(K dx)_i over the implicit generators, at the positions of row 0."""
+        kp = ti.Vector.zero(self.real, self.dim)
+        for gen in ti.static(self.implicit):
+            kp += gen.jacobian_apply(d, i, dx, 0)
+        return kp
+
+    @ti.func
+    def block_sums(self, c: ti.template(), n, live: ti.template()):
+        """Deterministic sums of w_a and w_b: per block in index order, into part_a/part_b."""
+        ti.loop_config(serialize=self.serial)
+        for b in range((n + BLOCK - 1) // BLOCK):
+            if live(c):
+                sa = ti.cast(0.0, self.real)
+                sb = ti.cast(0.0, self.real)
+                for i in range(b * BLOCK, ti.min(n, (b + 1) * BLOCK)):
+                    sa += c.cg_w_a[i]
+                    sb += c.cg_w_b[i]
+                c.cg_part_a[b] = sa
+                c.cg_part_b[b] = sb
+
+    @ti.func
+    def total(self, n, part: ti.template()):
+        """Sum of the block sums in index order (call from a one-iteration loop: one thread)."""
+        s = ti.cast(0.0, self.real)
+        for b in range((n + BLOCK - 1) // BLOCK):
+            s += part[b]
+        return s
+
+    @ti.func
+    def always(self, c: ti.template()):
+        return True
+
+    @ti.func
+    def not_done(self, c: ti.template()):
+        return c.cg_stats[DONE] == 0
+
+    @ti.func
+    def setup(self, d: ti.template(), c: ti.template(), n, h):
+        """The spring Jacobians at x (once per tick), b = h (F0 + h K v0) (zero on fixed particles),
+        dv = 0, r = b, z = p = P^-1 r, rz = r.z, rr = bb = b.b."""
+        for gen in ti.static(self.implicit):
+            gen.prepare_jacobian(d, 0, self.serial)
+        ti.loop_config(serialize=self.serial)
+        for i in range(n):
+            c.cg_q[i] = d.v[0, i]
+            c.cg_dv[i] = ti.Vector.zero(self.real, self.dim)
+        ti.loop_config(serialize=self.serial)
+        for i in range(n):
+            b = ti.Vector.zero(self.real, self.dim)
+            pinv = ti.Matrix.identity(self.real, self.dim)
+            if d.inv_mass[i] > 0:
+                m = 1.0 / d.inv_mass[i]
+                force = m * d.gravity[0]
+                for gen in ti.static(self.generators):
+                    force += gen.force(d, i, d.x[0, i], d.v[0, i], 0)
+                b = h * (force + h * self.stiffness_apply(d, i, c.cg_q))
+                diag = m * ti.Matrix.identity(self.real, self.dim)
+                for gen in ti.static(self.implicit):
+                    diag -= h * h * gen.jacobian_diagonal(d, i, 0)
+                pinv = diag.inverse()
+            zi = pinv @ b
+            c.cg_precond[i] = pinv
+            c.cg_r[i] = b
+            c.cg_z[i] = zi
+            c.cg_p[i] = zi
+            c.cg_w_a[i] = b.dot(zi)
+            c.cg_w_b[i] = b.dot(b)
+        self.block_sums(c, n, self.always)
+        for _ in range(1):
+            c.cg_scalars[RZ] = self.total(n, c.cg_part_a)
+            c.cg_scalars[BB] = self.total(n, c.cg_part_b)
+            c.cg_scalars[RR] = c.cg_scalars[BB]
+
+    @ti.func
+    def iterate(self, d: ti.template(), c: ti.template(), n, h2, live: ti.template()):
+        """One preconditioned CG iteration (each loop skipped where ``live(c)`` is false)."""
+        ti.loop_config(serialize=self.serial)
+        for i in range(n):
+            if live(c):
+                ap = c.cg_p[i]  # identity rows of fixed particles (p is zero there)
+                if d.inv_mass[i] > 0:
+                    ap = c.cg_p[i] / d.inv_mass[i] - h2 * self.stiffness_apply(d, i, c.cg_p)
+                c.cg_q[i] = ap
+                c.cg_w_a[i] = c.cg_p[i].dot(ap)
+                c.cg_w_b[i] = 0.0
+        self.block_sums(c, n, live)
+        for _ in range(1):
+            if live(c):
+                pq = self.total(n, c.cg_part_a)
+                # p.Ap > 0 for p != 0 (A is SPD); otherwise stop moving and let the residual report it
+                c.cg_scalars[ALPHA] = c.cg_scalars[RZ] / pq if pq > 0 else 0.0
+        ti.loop_config(serialize=self.serial)
+        for i in range(n):
+            if live(c):
+                alpha = c.cg_scalars[ALPHA]
+                c.cg_dv[i] += alpha * c.cg_p[i]
+                ri = c.cg_r[i] - alpha * c.cg_q[i]
+                zi = c.cg_precond[i] @ ri
+                c.cg_r[i] = ri
+                c.cg_z[i] = zi
+                c.cg_w_a[i] = ri.dot(zi)
+                c.cg_w_b[i] = ri.dot(ri)
+        self.block_sums(c, n, live)
+        for _ in range(1):
+            if live(c):
+                rz = self.total(n, c.cg_part_a)
+                c.cg_scalars[BETA] = rz / c.cg_scalars[RZ] if c.cg_scalars[RZ] > 0 else 0.0
+                c.cg_scalars[RZ] = rz
+                c.cg_scalars[RR] = self.total(n, c.cg_part_b)
+        ti.loop_config(serialize=self.serial)
+        for i in range(n):
+            if live(c):
+                c.cg_p[i] = c.cg_z[i] + c.cg_scalars[BETA] * c.cg_p[i]
+
+    @ti.func
+    def applies(self, c: ti.template()):
+        return c.cg_stats[STOP] == STOP_NONE
+
+    @ti.func
+    def apply(self, d: ti.template(), c: ti.template(), n, h, damp, live: ti.template()):
+        """v1 = v0 + dv, x += h v1, v = damp v1 (fixed particles stay), where ``live(c)``."""
+        ti.loop_config(serialize=self.serial)
+        for i in range(n):
+            if live(c) and d.inv_mass[i] > 0:
+                v1 = d.v[0, i] + c.cg_dv[i]
+                d.x[0, i] += h * v1
+                d.v[0, i] = damp * v1
+
+    @ti.func
+    def begin(self, c: ti.template(), n, tol):
+        """After ``setup``: the statistics of a new tick (done at once when b is zero or not finite)."""
+        for _ in range(1):
+            b_norm = ti.sqrt(c.cg_scalars[BB])
+            c.cg_stats[ITERS] = 0.0
+            c.cg_stats[RESID] = 1.0 if b_norm > 0 else 0.0
+            c.cg_stats[DONE] = 0.0 if b_norm > 0 else 1.0
+            if self.non_finite(b_norm):
+                c.cg_stats[RESID] = b_norm
+                c.cg_stats[DONE] = 1.0
+
+    @ti.func
+    def after_iteration(self, c: ti.template(), tol, max_iterations):
+        """Count the iteration, take |r| / |b| and set ``done`` (converged, capped or not finite)."""
+        for _ in range(1):
+            if c.cg_stats[DONE] == 0:
+                residual = ti.sqrt(c.cg_scalars[RR] / c.cg_scalars[BB])
+                iterations = c.cg_stats[ITERS] + 1
+                c.cg_stats[ITERS] = iterations
+                c.cg_stats[RESID] = residual
+                if not residual > tol or iterations >= max_iterations or self.non_finite(residual):
+                    c.cg_stats[DONE] = 1.0
+
+    @ti.func
+    def end(self, d: ti.template(), c: ti.template(), n, h, damp, tol, raise_on_failure, tick):
+        """Record the tick's outcome and apply it unless its system is not finite, or it did not
+        converge and ``raise_on_failure`` (then the batch stops at ``tick``)."""
+        residual = c.cg_stats[RESID]
+        converged = residual <= tol
+        c.cg_stats[CONV] = 1.0 if converged else 0.0
+        stop = STOP_NONE
+        if self.non_finite(residual):
+            stop = STOP_NON_FINITE
+        elif not converged and raise_on_failure != 0:
+            stop = STOP_RAISE
+        if not converged:
+            c.cg_stats[FAILS] += 1.0
+            c.cg_stats[FAIL_TICK] = tick
+            c.cg_stats[FAIL_ITERS] = c.cg_stats[ITERS]
+            c.cg_stats[FAIL_RES] = residual
+        if stop != STOP_NONE:
+            c.cg_stats[STOP] = stop
+            c.cg_stats[STOP_TICK] = tick
+        return stop
+
+    # -- kernels -------------------------------------------------------------------------------------
+    def _build(self, Pack, Scratch) -> None:
+        # closures, so that the annotations are this structure's pack types
+        cg = self
+
+        @ti.kernel
+        def start_batch(c: Scratch):
+            for k in range(c.cg_stats.shape[0]):
+                c.cg_stats[k] = 0.0
+
+        @ti.kernel
+        def run_serial(d: Pack, c: Scratch, n: ti.i32, h: float, h2: float, damp: float, ticks: ti.i32,
+                       tol: float, max_iterations: ti.i32, raise_on_failure: ti.i32):
+            ti.loop_config(serialize=True)
+            for tick in range(ticks):
+                if c.cg_stats[STOP] == STOP_NONE:
+                    cg.setup(d, c, n, h)
+                    cg.begin(c, n, tol)
+                    while c.cg_stats[DONE] == 0:
+                        cg.iterate(d, c, n, h2, cg.always)
+                        cg.after_iteration(c, tol, max_iterations)
+                    if cg.end(d, c, n, h, damp, tol, raise_on_failure, tick) == STOP_NONE:
+                        cg.apply(d, c, n, h, damp, cg.always)
+                        c.cg_stats[TICKS_DONE] += 1.0
+
+        @ti.kernel
+        def setup(d: Pack, c: Scratch, n: ti.i32, h: float, tol: float):
+            cg.setup(d, c, n, h)
+            cg.begin(c, n, tol)
+
+        @ti.kernel
+        def iterate(d: Pack, c: Scratch, n: ti.i32, h2: float, tol: float, max_iterations: ti.i32):
+            cg.iterate(d, c, n, h2, cg.not_done)
+            cg.after_iteration(c, tol, max_iterations)
+
+        @ti.kernel
+        def finish(d: Pack, c: Scratch, n: ti.i32, h: float, damp: float, tol: float, raise_on_failure: ti.i32,
+                   tick: ti.i32):
+            for _ in range(1):
+                if cg.end(d, c, n, h, damp, tol, raise_on_failure, tick) == STOP_NONE:
+                    c.cg_stats[TICKS_DONE] += 1.0
+            cg.apply(d, c, n, h, damp, cg.applies)
+
+        self.start_batch, self.run_serial = start_batch, run_serial
+        self.setup_kernel, self.iterate_kernel, self.finish_kernel = setup, iterate, finish
