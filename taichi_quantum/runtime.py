@@ -24,18 +24,27 @@ class _Runtime:
     precision: str = ""
     real: object = None  # ti.f32 or ti.f64
     np_real: object = None  # numpy's matching dtype name
+    fast_math: bool = False  # the opt-in of init(fast_math=True): machine-local bits
 
 
 RUNTIME = _Runtime()
 
 
-def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None, **ti_kwargs) -> None:
+def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None, fast_math: bool = False,
+         **ti_kwargs) -> None:
     """(Re)initialise Taichi for taichi_quantum.
 
     arch: one of ``ARCHS`` (Taichi's backend names; ``"gpu"``: the first GPU backend Taichi finds).
     precision: ``"f32"`` or ``"f64"``, the type of every real field and literal. threads: CPU worker
     threads (``cpu_max_num_threads``), ``None`` for Taichi's default. Extra keyword arguments go to
     ``ti.init`` unchanged.
+
+    fast_math: ``False`` (the default) compiles exact IEEE arithmetic: every operation correctly
+    rounded, no reassociation, no fused multiply-add (Taichi's CPU and CUDA JITs then set LLVM's
+    ``FPOpFusion::Strict``), so the same inputs give the same bits on every CPU, thread count and
+    backend that rounds correctly (docs/theory.md#floating-point-determinism). ``True`` is Taichi's
+    own default, an explicit opt-in here: the compiler may reassociate sums, fuse multiply-adds and
+    assume finite values, for a little speed with bits that depend on the machine.
 
     Taichi falls back to the CPU, with only a log line, when the backend asked for cannot start (no
     CUDA driver, no Vulkan device). That would leave a world reporting "cuda" while it runs on the
@@ -54,9 +63,11 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None, 
         if threads < 1:
             raise ValueError(f"threads must be >= 1, got {threads}")
         ti_kwargs["cpu_max_num_threads"] = threads
+    if not isinstance(fast_math, bool):
+        raise TypeError(f"fast_math must be a bool, got {type(fast_math).__name__}")
     real = ti.f64 if precision == "f64" else ti.f32
     ti_kwargs.setdefault("log_level", ti.WARN)
-    ti.init(arch=getattr(ti, arch), default_fp=real, **ti_kwargs)
+    ti.init(arch=getattr(ti, arch), default_fp=real, fast_math=fast_math, **ti_kwargs)
     RUNTIME.generation += 1  # every world made before is gone, whatever happens next
     started = started_arch()
     if arch != started and (arch != "gpu" or started == "cpu"):
@@ -71,6 +82,7 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None, 
     RUNTIME.precision = precision
     RUNTIME.real = real
     RUNTIME.np_real = "float64" if precision == "f64" else "float32"
+    RUNTIME.fast_math = fast_math
 
 
 def started_arch() -> str:

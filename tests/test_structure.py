@@ -12,7 +12,7 @@ from taichi_quantum.integrators.stages import _CODE
 
 from pathlib import Path
 
-BEFORE = Path(__file__).parent / "data" / "bits_e201542_exact.txt"
+BEFORE = Path(__file__).parent / "data" / "bits_e201542_exact_no_magnetism.txt"
 
 
 def _compiled(kernel) -> int:
@@ -72,14 +72,34 @@ def exact_math():
     tq.init(arch="cpu", precision="f64")
 
 
+def _world_without_magnetism(integrator: str, dim: int) -> tq.World:
+    """The every-generator world of the fingerprint less Magnetism, built with explicit constructors
+    (so that the e201542 code could build the same world; see the data file's header)."""
+    rng = np.random.default_rng(3)
+    n = 24
+    x = rng.uniform(-1.0, 1.0, (n, dim))
+    q = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+    world = tq.World(capacity=n, dim=dim, integrator=integrator, damping=0.9)
+    ids = world.add_particles(x, masses=1.0, charges=q)
+    world.add(tq.Drag(ids, k1=0.01, k2=0.001))
+    world.add(tq.Spring(np.stack([ids[:-1], ids[1:]], axis=1), stiffness=10.0))
+    world.add(tq.FixedSpring(ids[:1], anchors=x[:1], stiffness=10.0))
+    world.add(tq.FixedMagnetism(ids, position=np.zeros(dim), charge=-1.0, k=1e-3, eps=1e-3))
+    return world
+
+
 @pytest.mark.parametrize("precision,dim", [("f64", 2), ("f32", 3)])
 def test_same_bits_as_before_the_change(exact_math, precision, dim):
-    """Every integrator on the every-generator world gives the bits recorded at e201542 (fields,
-    one compile per world), with exact floating-point math (fast math lets the vectoriser reorder
-    the all-pairs sum, so its bits depend on the code's shape and on the CPU)."""
+    """Every integrator on the every-generator world less Magnetism gives the bits recorded at
+    e201542 (fields, one compile per world), with exact floating-point math. (Magnetism's all-pairs
+    sum became lane-wise in issue 21: a new fixed order, new bits, checked by the fingerprint test.)"""
     before = {tuple(line.split()[:2]): line.split()[2] for line in BEFORE.read_text().splitlines()
               if line and not line.startswith("#")}
     tq.init(arch="cpu", precision=precision, fast_math=False)
-    rows = fingerprint.fingerprint(precision, dims=(dim,))
-    changed = [name for name, prec, h in rows if before[(name, prec)] != h]
+    changed = []
+    for name in tq.INTEGRATORS:
+        with _world_without_magnetism(name, dim) as world:
+            world.run(200, 1 / 240)
+            if before[(f"{name}-{dim}d", precision)] != fingerprint.case_hash(world):
+                changed.append(name)
     assert not changed, f"bits changed for {changed}"

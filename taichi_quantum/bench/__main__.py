@@ -85,6 +85,9 @@ def parse_args(argv=None):
     p.add_argument("--triad", type=positive_int, default=1 << 24, help="triad array length (default 2^24)")
     p.add_argument("--frames", type=positive_int, default=60, help="timed frames per scene (default 60)")
     p.add_argument("--profile", action="store_true", help="also run Taichi's kernel profiler (on for a full run)")
+    p.add_argument("--fast-math", action="store_true",
+                   help="tq.init(fast_math=True): the compiler may reassociate and fuse (machine-local bits; "
+                        "default: exact math, the engine's default); the scene rows stay exact")
     p.add_argument("--output", default=None,
                    help="write the Markdown report here (default: docs/benchmarks.md for a full run, none otherwise)")
     p.add_argument("--no-write", action="store_true", help="do not write docs/benchmarks.md")
@@ -106,7 +109,7 @@ def main(argv=None) -> int:
     started, load_start = time.time(), load_average()
     command = "python -m taichi_quantum.bench" + ("" if argv is None and len(sys.argv) == 1 else
                                                   " " + " ".join(sys.argv[1:] if argv is None else argv))
-    tq.init(arch=args.arch, precision="f32", threads=args.threads)
+    tq.init(arch=args.arch, precision="f32", threads=args.threads, fast_math=args.fast_math)
     timer, np_timer = Timer(args.repeats), Timer(max(3, args.repeats // 2))
     sizes = {"fountain": args.fountain, "springs": args.springs, "charges": args.charges}
     results: list[Result] = []
@@ -149,7 +152,8 @@ def main(argv=None) -> int:
     if not args.json:
         print(markdown(results))
         print(targets_markdown(rows))
-    profile, stats = (kernel_profile(args.workloads, sizes, args.integrators, args.arch, args.threads)
+    profile, stats = (kernel_profile(args.workloads, sizes, args.integrators, args.arch, args.threads,
+                                     args.fast_math)
                       if args.profile else ("", {}))
     if args.profile and not args.json:
         print(profile)

@@ -217,13 +217,13 @@ def profile_worlds(workloads, sizes: dict, integrators):
                SMALL_TICKS)
 
 
-def kernel_profile(workloads, sizes: dict, integrators, arch: str, threads) -> tuple:
+def kernel_profile(workloads, sizes: dict, integrators, arch: str, threads, fast_math: bool = False) -> tuple:
     """Taichi's kernel profiler (``ti.init(kernel_profiler=True)``) over a few ticks of each engine
     workload, in a re-initialised runtime (the profiler synchronises every launch, so its timings
     are not the table's): device time per tick next to the wall time per tick, and the per-kernel
     table that ``ti.profiler.print_kernel_profiler_info`` prints. Returns (Markdown, {label: (wall s,
     kernel s) per tick})."""
-    tq.init(arch=arch, precision="f32", threads=threads, kernel_profiler=True)
+    tq.init(arch=arch, precision="f32", threads=threads, fast_math=fast_math, kernel_profiler=True)
     text, stats = io.StringIO(), {}
     for label, size, build, ticks in profile_worlds(workloads, sizes, integrators):
         with build() as world:

@@ -9,6 +9,14 @@ import taichi as ti
 from .. import _checks
 from .base import ForceGenerator, Parameter, real, same_shape
 
+#: Lanes of the all-pairs gather (a constant, never the machine's vector width): lane ``l`` sums the
+#: members ``t = l, l + LANES, l + 2 LANES ...`` in that order, and the lanes are added in lane order
+#: at the end. A fixed order the compiler can vectorise without reassociating (see
+#: :meth:`Magnetism.prepared_force`), so the sum has the same bits on every CPU and backend.
+LANES = 8
+#: The names of the gather's per-coordinate member positions (structure of arrays).
+LANE_AXES = ("lane_x", "lane_y", "lane_z")
+
 
 class CoulombLaw(ForceGenerator):
     """Softened Coulomb law ``F = k q1 q2 / (|d|^2 + eps)`` along ``d/|d|`` (like charges repel), zero
@@ -35,12 +43,15 @@ class CoulombLaw(ForceGenerator):
         self._write("member", self._per_particle(np.ones(self.size)))
 
     @ti.func
-    def coulomb_force(self, d, kqq, eps):
-        # Branch-free (a select, not an if), so the all-pairs loop vectorises; the r2 = 0 lanes'
-        # inf/NaN quotient is discarded by the select.
-        r2 = d.dot(d)
+    def coulomb_coefficient(self, r2, kqq, eps):
+        """``c`` of the force ``c d`` at ``r2 = |d|^2``. Branch-free (a select, not an if), so the
+        all-pairs loop vectorises; the r2 = 0 lanes' inf/NaN quotient is discarded by the select."""
         c = kqq / ((r2 + eps) * ti.sqrt(r2))
-        return ti.select(r2 > 0, c, 0.0) * d
+        return ti.select(r2 > 0, c, 0.0)
+
+    @ti.func
+    def coulomb_force(self, d, kqq, eps):
+        return self.coulomb_coefficient(d.dot(d), kqq, eps) * d
 
     @ti.func
     def coulomb_energy(self, d, kqq, eps):
@@ -108,26 +119,122 @@ class Magnetism(CoulombLaw):
         self._declare_members(capacity)
         self._array("members", len(self._ids), "int")
         self._array("first", 1, "int")
+        # the gather's structure of arrays (see prepare), LANES-padded
+        lanes = max(1, -(-len(self._ids) // LANES)) * LANES
+        for name in LANE_AXES[:dim]:
+            self._array(name, lanes)
+        self._array("lane_q", lanes)
         self._declare_law()
 
     def _upload(self):
         self._upload_members()
         self._write("members", self._ids)
         self._write("first", [max(self._first, 0)])
+        for name in LANE_AXES[:self._dim] + ("lane_q",):
+            self._write(name, [])  # the padding: charge 0 at the origin (prepare fills the rest)
         self._write_law()
 
     @ti.func
-    def force(self, d: ti.template(), i, xi, vi, s):
+    def member_id(self, p: ti.template(), t):
+        """The particle id of member ``t``."""
+        j = 0
+        if ti.static(self._contiguous):
+            j = t + p.first[0]
+        else:
+            j = p.members[t]
+        return j
+
+    @ti.func
+    def prepare(self, d: ti.template(), s, serial: ti.template()):
+        """Copy the members' positions at row ``s`` and their charges into the gather's structure
+        of arrays (``lane_x``/``lane_y``/``lane_z``, ``lane_q``: member order, padded to a multiple
+        of ``LANES`` with charge 0 at the origin, whose terms are exactly zero)."""
         p = ti.static(self.view(d))
-        f = ti.Vector.zero(self._real, xi.n)
+        lanes = ti.static(self.lane_arrays(p))
+        ti.loop_config(serialize=serial)
+        for t in range(p.members.shape[0]):
+            j = self.member_id(p, t)
+            xj = d.x[s, j]
+            for k in ti.static(range(self._dim)):
+                lanes[k][t] = xj[k]
+            p.lane_q[t] = d.charge[j]
+
+    def lane_arrays(self, p):
+        """The per-coordinate position arrays of the view ``p`` (Python scope, under ``ti.static``)."""
+        return tuple(getattr(p, name) for name in LANE_AXES[:self._dim])
+
+    @ti.func
+    def lane_sum(self, acc):
+        """The force from the lane accumulators ``acc`` (dim x LANES), added in lane order."""
+        f = ti.Vector.zero(self._real, self._dim)
+        for l in ti.static(range(LANES)):
+            for k in ti.static(range(self._dim)):
+                f[k] += acc[k, l]
+        return f
+
+    @ti.func
+    def lane_add(self, acc: ti.template(), k: ti.template(), l: ti.template(), c, xi, xj):
+        """acc[k, l] += c (xi - xj)[k]. Coordinate 1 is written ``acc -= c (xj - xi)``, the same
+        bits (IEEE negation is exact: xj - xi = -(xi - xj), and a - (-b) = a + b). It only
+        steers LLVM's SLP vectoriser: phis of one opcode are bundled in their order, which
+        interleaves the coordinates (x0 y0 x1 y1 ... gives 2-wide vectors of (x, y)); with another
+        opcode for y, the 8 x lanes and the 8 y lanes are bundled apart, into 8-wide vectors."""
+        if ti.static(k == 1):
+            acc[k, l] -= c * (xj[k] - xi[k])
+        else:
+            acc[k, l] += c * (xi[k] - xj[k])
+
+    @ti.func
+    def prepared_force(self, d: ti.template(), i, xi, vi, s):
+        """The all-pairs gather from the arrays ``prepare(s)`` filled: a run-time loop over groups
+        of ``LANES`` members, unrolled over the lanes (``ti.static``), each lane its own accumulator.
+        The lanes are independent chains over consecutive members, which the vectoriser packs
+        into vector instructions with no reassociation (exact math keeps its bits)."""
+        p = ti.static(self.view(d))
+        lanes = ti.static(self.lane_arrays(p))
+        f = ti.Vector.zero(self._real, self._dim)
         if p.member[i]:
             kq = p.k[0] * d.charge[i]
             eps = p.eps[0]
-            first = p.first[0]
-            for t in range(p.members.shape[0]):
-                j = t + first if ti.static(self._contiguous) else p.members[t]
-                # j == i needs no test: d = 0 there, and the law gives exactly zero at r = 0
-                f += self.coulomb_force(xi - d.x[s, j], kq * d.charge[j], eps)
+            acc = ti.Matrix.zero(self._real, self._dim, LANES)
+            for g in range(p.lane_q.shape[0] // LANES):
+                for l in ti.static(range(LANES)):
+                    t = g * LANES + l
+                    xj = ti.Vector.zero(self._real, self._dim)
+                    for k in ti.static(range(self._dim)):
+                        xj[k] = lanes[k][t]
+                    # j == i needs no test: d = 0 there, and the law gives exactly zero at r = 0
+                    dx = xi - xj
+                    c = self.coulomb_coefficient(dx.dot(dx), kq * p.lane_q[t], eps)
+                    for k in ti.static(range(self._dim)):
+                        self.lane_add(acc, k, l, c, xi, xj)
+            f = self.lane_sum(acc)
+        return f
+
+    @ti.func
+    def force(self, d: ti.template(), i, xi, vi, s):
+        """The same sum as :meth:`prepared_force`, in the same lanes and order, read from the
+        particle arrays directly (no ``prepare`` needed: the implicit solver's explicit forces). The
+        padding's terms are exactly zero and an accumulator starting at +0.0 is never -0.0, so
+        leaving them out changes no bit."""
+        p = ti.static(self.view(d))
+        f = ti.Vector.zero(self._real, self._dim)
+        if p.member[i]:
+            kq = p.k[0] * d.charge[i]
+            eps = p.eps[0]
+            m = p.members.shape[0]
+            acc = ti.Matrix.zero(self._real, self._dim, LANES)
+            for g in range((m + LANES - 1) // LANES):
+                for l in ti.static(range(LANES)):
+                    t = g * LANES + l
+                    if t < m:
+                        j = self.member_id(p, t)
+                        xj = d.x[s, j]
+                        dx = xi - xj
+                        c = self.coulomb_coefficient(dx.dot(dx), kq * d.charge[j], eps)
+                        for k in ti.static(range(self._dim)):
+                            self.lane_add(acc, k, l, c, xi, xj)
+            f = self.lane_sum(acc)
         return f
 
     @ti.func
