@@ -341,6 +341,8 @@ class World(Control):
             if failure is not None:
                 if add_time:  # time includes the failed tick, as a loop of tick() would have it
                     clock.add_time(dt, failure.ticks_done + 1 - batch)
+                if failure.error is not None:
+                    raise failure.error
                 self._implicit_diverged()
             ticks -= batch
             if batch == until:

@@ -190,6 +190,29 @@ def test_non_convergence_is_reported(stiff_grid):
     assert solver.converged and 0 < solver.iterations < 500 and solver.residual <= solver.tolerance
 
 
+def test_a_batch_of_unconverged_ticks_warns_once_and_counts_each(stiff_grid):
+    """run(k) solves its ticks on the device (one launch for a serial world) and reports back once:
+    every tick that hit the cap is counted, one warning names the last and the count; with
+    on_failure="raise" the batch stops at the first, the ticks before it applied."""
+    world, springs, positions, masses, *_ = stiff_grid
+    reset(world, positions, masses, "implicit_euler")
+    springs.stiffness = 1e8
+    solver = world.solver
+    failures = solver.failures
+    solver.max_iterations = 2
+    try:
+        with pytest.warns(ConvergenceWarning, match=r"after 2 iterations .* at tick \d+.*\(5 ticks of this batch"):
+            world.run(5, 1 / 60)
+        assert solver.failures == failures + 5 and not solver.converged and solver.iterations == 2
+        solver.on_failure = "raise"
+        ticks = world.ticks
+        with pytest.raises(SolverNotConverged):
+            world.run(5, 1 / 60)
+        assert world.ticks == ticks
+    finally:
+        solver.max_iterations, solver.on_failure = 500, "warn"
+
+
 def test_settings_survive_integrator_switch(stiff_grid):
     world = stiff_grid[0]
     solver = world.solver

@@ -80,7 +80,7 @@ def test_run_equals_a_tick_loop(shared, integrator):
     assert looped == batched
 
 
-@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "leapfrog", "rk4", "forest_ruth"])
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "leapfrog", "rk4", "forest_ruth", "implicit_euler"])
 def test_run_equals_a_tick_loop_in_a_parallel_world(precision, make_world, integrator):
     world = _big_world(make_world, integrator)
     looped, batched = _both_ways(world, 20)  # dt defaults to delta

@@ -45,10 +45,12 @@ class StepContext:
 
 @dataclass(frozen=True)
 class StepFailure:
-    """Returned by ``advance`` when a tick could not be applied because its system was not finite:
-    ``ticks_done`` ticks of the batch ran before it."""
+    """Returned by ``advance`` when a tick could not be applied: ``ticks_done`` ticks of the batch
+    ran before it. Its system was not finite, or (``error``) the solver refused it: the world counts
+    the ticks that ran, then raises ``error``."""
 
     ticks_done: int
+    error: Exception | None = None
 
 
 @ti.data_oriented

@@ -147,13 +147,14 @@ class ImplicitSolver:
         self._stats = arrays["cg_stats"]
 
     # -- a batch of ticks --------------------------------------------------------------------------
-    def solve(self, stages, ctx, ticks: int) -> int:
+    def solve(self, stages, ctx, ticks: int) -> tuple[int, SolverNotConverged | None]:
         """Run ``ticks`` implicit ticks (see the module docstring and ``cg_kernels``), from tick
-        number ``ctx.tick + 1``; returns how many were applied. Fewer than ``ticks`` means the next
-        one's system was not finite (the state had already blown up: the caller reports the
-        divergence). A tick that did not converge warns (:class:`ConvergenceWarning`, once per batch
-        with the last such tick) or, with ``on_failure="raise"``, stops the batch there and raises
-        :class:`SolverNotConverged` (the ticks before it stay applied)."""
+        number ``ctx.tick + 1``; returns how many were applied and the error to raise, if any. Fewer
+        than ``ticks`` and no error: the next one's system was not finite (the state had already
+        blown up: the caller reports the divergence). A tick that did not converge warns
+        (:class:`ConvergenceWarning`, once per batch with the last such tick) or, with
+        ``on_failure="raise"``, stops the batch there with a :class:`SolverNotConverged` for the
+        caller to raise (the ticks before it stay applied)."""
         if self._arrays is None:
             self._allocate(stages.state)
         kern = cg_kernels(stages.code)
@@ -187,8 +188,9 @@ class ImplicitSolver:
                 break
         return stats
 
-    def _report(self, stats, first_tick: int) -> int:
-        """Take the batch's statistics back, warn or raise for the ticks that did not converge."""
+    def _report(self, stats, first_tick: int) -> tuple[int, SolverNotConverged | None]:
+        """Take the batch's statistics back; warn for the ticks that did not converge (or return
+        the error that stopped the batch)."""
         stop = int(stats[STOP])
         self.iterations, self.converged = int(stats[ITERS]), bool(stats[CONV])
         self.residual = math.nan if stop == STOP_NON_FINITE else float(stats[RESID])
@@ -197,13 +199,13 @@ class ImplicitSolver:
         iterations, residual = int(stats[FAIL_ITERS]), float(stats[FAIL_RES])
         tick = first_tick + 1 + int(stats[FAIL_TICK])
         if stop == STOP_RAISE:
-            raise SolverNotConverged(iterations, residual, self._tolerance)
+            return done, SolverNotConverged(iterations, residual, self._tolerance)
         failed = int(stats[FAILS]) - (stop == STOP_NON_FINITE)
         if failed > 0:
             more = f" ({failed} ticks of this batch did not converge)" if failed > 1 else ""
             warnings.warn(f"implicit_euler: CG stopped at relative residual {residual:.3g} after {iterations} "
                           f"iterations (tolerance {self._tolerance:.3g}) at tick {tick}; the tick used the last "
                           f"iterate{more}", ConvergenceWarning, stacklevel=5)
-        return done
+        return done, None
 
 

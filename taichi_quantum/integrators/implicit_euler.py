@@ -24,5 +24,5 @@ class ImplicitEuler(Integrator):
         return math.inf
 
     def advance(self, st, ctx, ticks):
-        done = ctx.solver.solve(st, ctx, ticks)
-        return None if done == ticks else StepFailure(done)
+        done, error = ctx.solver.solve(st, ctx, ticks)
+        return None if done == ticks and error is None else StepFailure(done, error)
