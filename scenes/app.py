@@ -220,6 +220,7 @@ class App:
         self.first_frame_s = None
         self.hud_text: list = []  # the HUD's lines as last drawn (stats)
         self.energy_ms = 0.0  # what the energy meter took this frame
+        self.cpu_dt = 0.0  # the process's CPU time over the last frame (s)
         self.rows = []
         self._stats_file = None
         self.clip = Clip(args.gif) if getattr(args, "gif", None) and args.offscreen else None  # --gif
@@ -418,7 +419,7 @@ class App:
         """Run until esc, a closed window or ``--frames``; returns the exit status."""
         a = self.args
         os.makedirs(a.out, exist_ok=True)
-        last = time.perf_counter()
+        last, last_cpu = time.perf_counter(), time.process_time()
         while a.frames is None or self.frame < a.frames:
             start = time.perf_counter()
             if not a.offscreen and not self.renderer.running:
@@ -432,8 +433,9 @@ class App:
             if self.scene.reset_requested:
                 self.scene.reset_requested = False
                 self.reset()
-            now = time.perf_counter()
+            now, cpu = time.perf_counter(), time.process_time()
             wall_dt, last = now - last, now
+            self.cpu_dt, last_cpu = cpu - last_cpu, cpu  # the CPU time of all the process's threads
             # the first window frame follows the start-up (compiling), not a frame of the scene
             frame_dt = OFFSCREEN_FRAME_DT if a.offscreen or self.frame == 0 else max(wall_dt, 1e-4)
             frame_dt *= self.scene.time_scale()
@@ -526,15 +528,16 @@ class App:
                "energy_t": round(m.at, 9) if m.at is not None else "",
                "dropped_time": round(w.dropped_time, 9), "dropped_per_s": round(self.dropped_rate(), 3),
                "sim_ratio": round(self.sim_ratio, 4), "tick_cap": w.max_ticks_per_frame,
-               "sim_ms": round(sim_ms, 3), "energy_ms": round(self.energy_ms, 3), "draw_ms": round(draw_ms, 3), "wall_ms": round(wall_dt * 1e3, 3),
+               "sim_ms": round(sim_ms, 3), "energy_ms": round(self.energy_ms, 3), "draw_ms": round(draw_ms, 3),
+               "wall_ms": round(wall_dt * 1e3, 3), "cpu_ms": round(self.cpu_dt * 1e3, 3),
                "fps": round(self.fps, 3), "gravity": int(w.gravity_enabled), "interpolated": int(w.delta is not None),
                "paused": int(self.paused), "diverged": int(self.alert is not None),
                "hud": int(self.show_hud), "resets": self.resets, "notice": self.notice or "",
                "image": os.path.basename(path) if path else ""}
         row.update(self.scene.view.figures())
         fit = getattr(self.renderer, "fit", {})
-        row.update({key: fit.get(key, "") for key in ("panel_w", "panel_h", "text_over", "label_over",
-                                                       "message_over", "folded")})
+        row.update({key: fit.get(key, "") for key in ("panel_x", "panel_y", "panel_w", "panel_h", "collapsed",
+                                                       "text_over", "label_over", "message_over", "folded")})
         row["hud_text"] = " | ".join(self.hud_text)
         row.update(self.scene.stats())
         if self.args.offscreen:  # a window may run for hours: its rows go only to --log

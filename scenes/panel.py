@@ -132,7 +132,9 @@ class LogRange:
         """A log10 slider over the range; returns the (clamped) new value, ``value`` if untouched."""
         exponent = math.log10(self.clamp(value))
         chosen = ui.slider_float(label, exponent, math.log10(self.low), math.log10(self.high), short=short, rare=rare)
-        return value if chosen == exponent else self.clamp(10.0 ** chosen)
+        if abs(chosen - exponent) <= 1e-6:  # untouched (ImGui hands back the f32 of the value)
+            return value
+        return self.clamp(10.0 ** chosen)
 
     def text(self) -> str:
         return f"{self.low:,.4g}-{self.high:,.6g} {self.unit}, log scale (keys x{self.factor:g})"

@@ -7,6 +7,8 @@ Data flows one way: world render field -> :class:`Painter` -> renderer. Imports 
 (a renderer polls the window into an :class:`~scenes.input.InputState`), ``scenes.panel`` (the
 panels' geometry) and ``scenes.display`` (the keys GGUI drops).
 """
+import os
+import re
 import time
 
 import numpy as np
@@ -290,6 +292,29 @@ def _splash_text(gui, title: str, lines) -> None:
         y -= GUI_ROW_PX / gui.res[1]
 
 
+#: ImGui keeps each panel's place and collapsed state in this file (in the working folder) and gives
+#: it back, by the panel's name, at the next start; these are the names of this module's panels.
+IMGUI_INI = "imgui.ini"
+_OUR_PANELS = re.compile(r"\[Window\]\[(.*##(hud|splash)\d+|(alert|notice)##.*)\]")
+
+
+def forget_panels(path: str = IMGUI_INI) -> None:
+    """Take this module's panels out of ImGui's settings file before a window opens: a HUD panel
+    collapsed or moved in the last run would open so again, where :class:`~scenes.panel.PanelModel`
+    starts from its home place, expanded. Other windows' settings stay."""
+    try:
+        with open(path) as fh:
+            text = fh.read()
+    except OSError:
+        return
+    sections = re.split(r"(?m)^(?=\[)", text)
+    kept = [sec for sec in sections if not _OUR_PANELS.fullmatch(sec.split("\n", 1)[0].strip())]
+    if len(kept) != len(sections):
+        with open(path + ".tmp", "w") as fh:
+            fh.write("".join(kept))
+        os.replace(path + ".tmp", path)
+
+
 class GGUIRenderer:
     """Taichi GGUI (Vulkan): a window, or off screen (``show_window=False``) with the HUD printed on
     the saved frames by a ti.GUI compositor (GGUI's own widgets are not drawn off screen).
@@ -303,6 +328,8 @@ class GGUIRenderer:
     name = "ggui"
 
     def __init__(self, title: str, size, offscreen: bool):
+        if not offscreen:
+            forget_panels()
         self.window = ti.ui.Window(title, tuple(size), vsync=False, show_window=not offscreen)
         self.canvas = self.window.get_canvas()
         self.offscreen = offscreen
@@ -435,7 +462,8 @@ class GGUIRenderer:
                 self.panel.size_to(width, panel_height(len(text), self._widget_rows), self.size)
             self._shown = self.panel.rect
             self._boxes = hitboxes(len(text), ui.rows, self.panel.w)
-            self.fit = {"panel_w": self.panel.w, "panel_h": self.panel.h,
+            self.fit = {"panel_x": self.panel.x, "panel_y": self.panel.y, "panel_w": self.panel.w,
+                        "panel_h": self.panel.h, "collapsed": int(self.panel.collapsed),
                         "text_over": max((text_px(t) + 2 * PAD_PX - self.panel.w for t in text), default=-self.panel.w),
                         "label_over": ui.widest_label(), "folded": ui.left_out}
         message, colour = (alert, (1.0, 0.35, 0.35)) if alert else (notice, (1.0, 0.85, 0.3))

@@ -65,7 +65,7 @@ class Springs(Scene):
         return (("LMB drag", "pull the nearest particle with a spring to the pointer"),
                 (f"1-{len(cls.integrator_keys())}", f"integrator: {names} (also a slider)"),
                 ("n / b", "next / previous integrator"),
-                ("u", "back to the last stable parameters (after a blow-up), particles reset"),
+                ("u", "back to the last stable parameters (stiffness, damping, integrator, fixed delta), particles reset"),
                 ("down / up or [ / ]", f"spring stiffness / 1.25, x 1.25 within {STIFFNESS.low:,g}-{STIFFNESS.high:,g} "
                                        "N/m (log-scale sliders: network, pins, mouse)"),
                 ("left / right or , / .", "damping: keep less / more velocity per second (also a slider)"))
@@ -98,7 +98,8 @@ class Springs(Scene):
         self.frame_step = 1 / 60  # the all-frame mode's step: the last frame's length (s)
         self.last_stable = self.parameters()
         if not self.stable():  # started unstable (--integrator euler): the defaults are the stable set
-            self.last_stable.update(integrator=self.default_integrator, damping=self.default_damping)
+            self.last_stable.update(integrator=self.default_integrator, damping=self.default_damping,
+                                    delta=self.options.delta)
 
     def reset(self) -> None:
         self.release()
@@ -136,12 +137,13 @@ class Springs(Scene):
         """What the user changes: spring constants, damping, integrator (``u`` restores a stable set)."""
         return {"stiffness": self.stiffness, "pin_stiffness": self.pin_stiffness,
                 "drag_stiffness": self.drag_stiffness, "damping": self.world.damping,
-                "integrator": self.world.integrator}
+                "integrator": self.world.integrator, "delta": self.world.delta}
 
     def restore(self, params: dict) -> None:
         self.set_stiffness(network=params["stiffness"], pins=params["pin_stiffness"], drag=params["drag_stiffness"])
         self.world.damping = params["damping"]
         self.world.integrator = params["integrator"]
+        self.world.delta = params["delta"]  # the step too: the all-frame mode's may be what blew up
 
     def step(self) -> float:
         """The step the integrator takes: ``delta``, or in the all-frame mode the frame's length."""

@@ -1,7 +1,9 @@
 """Real windows under Xvfb, driven by xdotool: the scene runs in a subprocess with ``--log`` (its
 per-frame stats, flushed every frame) and the test checks that mouse and keys changed the world:
 the pointer charge flips with the buttons and follows the pointer, the fountain emits where the
-pointer is and g switches gravity off. GGUI needs Vulkan (software Vulkan in CI); the same test
+pointer is and g switches gravity off; the panels after a resize, a move and a collapse (their
+pixels read back with ImageMagick's import), small windows, the all-frame mode's stability line,
+esc within 0.5 s and the start-up's message. GGUI needs Vulkan (software Vulkan in CI); the same test
 runs the ti.GUI fallback window (forced with --renderer fallback), which needs only X11.
 """
 import csv
@@ -12,7 +14,9 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
+from PIL import Image
 
 pytestmark = [pytest.mark.gui,
               pytest.mark.skipif(not (shutil.which("Xvfb") and shutil.which("xdotool")),
@@ -27,7 +31,7 @@ def display():
     for number in range(97, 120):
         if not os.path.exists(f"/tmp/.X11-unix/X{number}") and not os.path.exists(f"/tmp/.X{number}-lock"):
             break
-    proc = subprocess.Popen(["Xvfb", f":{number}", "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
+    proc = subprocess.Popen(["Xvfb", f":{number}", "-screen", "0", "1600x1000x24", "-nolisten", "tcp"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 10
     while not os.path.exists(f"/tmp/.X11-unix/X{number}"):
@@ -103,10 +107,10 @@ def renderer_or_skip(win: Window, renderer: str) -> None:
         pytest.skip("GGUI needs Vulkan (apt-get install mesa-vulkan-drivers)")
 
 
-def world_xy(px: int, py: int, center, height) -> tuple:
-    """Window pixel (from the top-left) -> world coordinates of a scene's view."""
-    width = height * W / H
-    return center[0] - width / 2 + px / W * width, center[1] - height / 2 + (1 - py / H) * height
+def world_xy(px: int, py: int, row: dict, size=(W, H)) -> tuple:
+    """Window pixel (from the top-left) -> world coordinates of the view a stats row logged."""
+    x0, y0, w, h = (float(row[k]) for k in ("view_x0", "view_y0", "view_w", "view_h"))
+    return x0 + px / size[0] * w, y0 + (1 - py / size[1]) * h
 
 
 @pytest.mark.parametrize("renderer", ["ggui", "fallback"])
@@ -118,7 +122,7 @@ def test_charges_pointer_charge_flips_with_the_mouse(display, tmp_path, renderer
     try:
         win.move(300, 220)
         row = win.settle()
-        x, y = world_xy(300, 220, Charges.view_center, Charges.view_height)
+        x, y = world_xy(300, 220, row)
         assert float(row["pointer_x"]) == pytest.approx(x, abs=0.02)
         assert float(row["pointer_y"]) == pytest.approx(y, abs=0.02)
         assert float(row["pointer_charge"]) == 0.0
@@ -138,8 +142,6 @@ def test_charges_pointer_charge_flips_with_the_mouse(display, tmp_path, renderer
 
 
 def test_fountain_emits_at_the_pointer(display, tmp_path):
-    from scenes.fountain import Fountain
-
     win = Window(display, tmp_path, "fountain", "--particles", "4000", "--no-hud")  # the panel covers 400x300
     renderer_or_skip(win, "ggui")
     try:
@@ -147,7 +149,7 @@ def test_fountain_emits_at_the_pointer(display, tmp_path):
             win.move(px, py)
             win.settle(3)
             row = win.settle()
-            x, y = world_xy(px, py, Fountain.view_center, Fountain.view_height)
+            x, y = world_xy(px, py, row)
             # the particles emitted in that frame are, in the world, at the pointer (they flew <= 8 ticks)
             assert int(row["emitted_now"]) > 0
             assert float(row["emit_x"]) == pytest.approx(x, abs=0.4)
@@ -185,7 +187,8 @@ def test_fountain_follows_simulated_time_when_the_tick_cap_binds(display, tmp_pa
     wall = sum(float(row["wall_ms"]) for row in rows[1:]) / 1e3
     assert simulated < 0.9 * wall, "the tick cap did not bind: no slow motion to test"
     emitted = int(rows[-1]["emitted"]) - int(rows[1]["emitted"])
-    assert emitted / simulated == pytest.approx(Fountain.default_rate, rel=0.1)
+    assert float(rows[-1]["rate"]) == float(rows[-1]["rate_max"]) < Fountain.default_rate  # the pool's cap
+    assert emitted / simulated == pytest.approx(float(rows[-1]["rate"]), rel=0.1)
 
 
 # -- every documented key works in the default (GGUI) window --------------------------------------
@@ -212,8 +215,14 @@ def flips(column):
     return lambda before, after: after[column] != before[column]
 
 
-def scaled(column, factor):
-    return lambda before, after: float(after[column]) == pytest.approx(float(before[column]) * factor, rel=1e-6)
+def scaled(column, factor, high=None):
+    """The column changed by ``factor``, stopping at the ``high`` column's value (the range's end)."""
+    def check(before, after):
+        want = float(before[column]) * factor
+        if high is not None:
+            want = min(want, float(before[high]))
+        return after[column] != before[column] and float(after[column]) == pytest.approx(want, rel=1e-6)
+    return check
 
 
 def stepped(column, step):
@@ -228,8 +237,10 @@ def effects(name: str) -> dict:
     common = {"space": flips("paused"), "r": lambda b, a: int(a["resets"]) == int(b["resets"]) + 1,
               "g": flips("gravity"), "i": flips("interpolated"), "h": flips("hud")}
     if name == "fountain":
-        return common | {"down": scaled("rate", 1 / 1.5), "[": scaled("rate", 1 / 1.5), "up": scaled("rate", 1.5),
-                         "]": scaled("rate", 1.5), "c": flips("colour")}
+        # the rate starts at its maximum (the pool's capacity over the longest flight): down comes first
+        return common | {"down": scaled("rate", 1 / 1.5), "[": scaled("rate", 1 / 1.5),
+                         "up": scaled("rate", 1.5, "rate_max"), "]": scaled("rate", 1.5, "rate_max"),
+                         "c": flips("colour")}
     damping = {"left": stepped("damping", -0.1), ",": stepped("damping", -0.1), "right": stepped("damping", 0.1),
                ".": stepped("damping", 0.1)}
     if name == "charges":
@@ -275,33 +286,49 @@ def test_every_documented_key_works_in_the_ggui_window(display, tmp_path, name):
         assert win.quit() == 0  # esc
 
 
-def test_the_panel_stays_put_and_takes_its_own_clicks(display, tmp_path):
-    """Springs at the default 800x600: a click on the panel is the widgets' (no particle grabbed),
-    a dragged panel comes back where it was (hit-testing stays right), the scene takes the rest."""
-    win = Window(display, tmp_path, "springs", "--size", "800x600")
+def press(win, x, y) -> dict:
+    """Press the left button at (x, y) and return the row after it (the button still down)."""
+    win.move(x, y)
+    win.xdotool("mousedown", "--window", win.id, "1")
+    return win.settle(3)
+
+
+def release(win) -> dict:
+    win.xdotool("mouseup", "--window", win.id, "1")
+    return win.settle(3)
+
+
+def test_the_panel_moves_collapses_and_takes_its_own_clicks(display, tmp_path):
+    """Springs at its default 960x600: a click on the panel is the widgets' (no particle grabbed);
+    the panel dragged by its title bar stays where it is let go, the view moves beside it and the
+    scene takes the clicks where the panel was; the arrow collapses it to its title bar and opens
+    it again; the first switch to midpoint says it compiles."""
+    win = Window(display, tmp_path, "springs", "--size", "960x600")
     renderer_or_skip(win, "ggui")
     try:
-        win.move(200, 150)  # on the panel's text
-        win.xdotool("mousedown", "--window", win.id, "1")
-        assert win.settle(3)["dragged"] == "-1"
-        win.xdotool("mouseup", "--window", win.id, "1")
-        win.move(150, 14)  # the panel's title bar: drag it to the middle of the window
-        win.xdotool("mousedown", "--window", win.id, "1")
-        win.settle(2)
-        for x, y in ((250, 100), (400, 250), (500, 400)):
-            win.move(x, y)
+        home = win.settle()
+        x, y, w, h = (float(home[k]) for k in ("panel_x", "panel_y", "panel_w", "panel_h"))
+        assert (x, y, w) == (6, 6, 350) and home["collapsed"] == "0"
+        assert press(win, 200, 150)["dragged"] == "-1"  # on the panel's text
+        release(win)
+        press(win, 150, 14)  # the title bar: drag it right and down
+        for px, py in ((250, 100), (400, 250), (500, 400)):
+            win.move(px, py)
             win.settle(1)
-        win.xdotool("mouseup", "--window", win.id, "1")
-        win.settle(8)
-        win.move(560, 450)  # where the dragged panel was let go: the scene's again
-        win.xdotool("mousedown", "--window", win.id, "1")
-        assert win.settle(3)["dragged"] != "-1", "the panel did not come back (or hit-testing is off)"
-        win.xdotool("mouseup", "--window", win.id, "1")
-        assert win.settle(3)["dragged"] == "-1"
-        win.move(200, 150)  # and the panel is back at its place
-        win.xdotool("mousedown", "--window", win.id, "1")
-        assert win.settle(3)["dragged"] == "-1"
-        win.xdotool("mouseup", "--window", win.id, "1")
+        moved = release(win)
+        moved = win.settle(5)
+        assert float(moved["panel_x"]) == pytest.approx(x + 350, abs=1)  # where it was let go,
+        assert float(moved["panel_y"]) == pytest.approx(600 - h, abs=1)  # kept inside the window
+        assert float(moved["view_x0"]) != float(home["view_x0"])  # the cloth moved beside the panel
+        assert press(win, 200, 150)["dragged"] != "-1", "where the panel was is the scene's again"
+        release(win)
+        assert press(win, int(x + 350 + 100), int(600 - h / 2))["dragged"] == "-1"  # the moved panel's
+        release(win)
+        win.move(int(x + 350 + 10), int(600 - h + 9))  # the arrow at the left of its title bar
+        win.click(1)
+        assert win.settle(5)["collapsed"] == "1"
+        win.click(1)
+        assert win.settle(5)["collapsed"] == "0"
         win.key("3")  # the first switch to midpoint compiles: the window says so first
         win.settle(5)
         notices = [row["notice"] for row in win.rows() if row["integrator"] == "midpoint"]
@@ -310,11 +337,188 @@ def test_the_panel_stays_put_and_takes_its_own_clicks(display, tmp_path):
         assert win.quit() == 0
 
 
+def shot(win, path) -> np.ndarray:
+    """The window's pixels now (ImageMagick's import), RGB."""
+    subprocess.run(["import", "-window", win.id, str(path)], env=win.env, check=True, timeout=30)
+    return np.asarray(Image.open(path).convert("RGB")).astype(int)
+
+
+def near(img, rgb, tol=12) -> np.ndarray:
+    return np.all(np.abs(img - np.asarray(rgb)) <= tol, axis=2)
+
+
+NOTICE_RGB, TITLE_ACTIVE_RGB = (255, 217, 77), (41, 74, 122)  # the notice's text, ImGui's focused title bar
+
+
+@pytest.mark.skipif(not shutil.which("import"), reason="needs ImageMagick's import (apt-get install imagemagick)")
+def test_after_a_resize_a_notice_and_a_hud_click_show_every_label_whole(display, tmp_path):
+    """The issue's steps: springs, resize to 1150x680, p, click the HUD's title. The panels are
+    sized in pixels of the new window: the HUD's title bar on screen is as wide as the panel the
+    scene laid out (350 px), its longest line and every label fit that width, the notice shows its
+    whole text; and the screenshot p saved shows the frame before the notice."""
+    from scenes.panel import CHAR_PX, wrap
+
+    win = Window(display, tmp_path, "springs", "--size", "800x600")
+    renderer_or_skip(win, "ggui")
+    try:
+        win.xdotool("windowsize", win.id, "1150", "680")
+        deadline = time.time() + 30
+        while abs(float(win.settle(2)["view_w"]) / float(win.rows()[-1]["view_h"]) - 1150 / 680) > 1e-3:
+            assert time.time() < deadline, "the view did not follow the resize"
+        win.key("p")
+        after_p = win.settle(3)
+        assert after_p["notice"].startswith("screenshot saved: ")
+        win.move(200, 12)  # the HUD's title bar
+        win.click(1)
+        row = win.settle(5)
+        img = shot(win, tmp_path / "window.png")
+    finally:
+        assert win.quit() == 0
+    assert img.shape[:2] == (680, 1150)
+    x, y, w = (int(float(row[k])) for k in ("panel_x", "panel_y", "panel_w"))
+    assert w == 350 and float(row["text_over"]) <= 0 and float(row["label_over"]) <= 0
+    title = near(img[y + 2:y + 17], TITLE_ACTIVE_RGB, tol=6)
+    columns = np.flatnonzero(title.any(axis=0))
+    assert columns[0] <= x + 2 and columns[-1] >= x + w - 3, f"the title bar spans {columns[[0, -1]]}, not {x}..{x + w}"
+    # the longest HUD line is drawn whole: white text out to its last character
+    lines = wrap(row["hud_text"].split(" | "), w)
+    longest = max(len(line) for line in lines)
+    body = img[y + 25:y + 25 + 17 * len(lines), x:x + w]
+    white = np.flatnonzero(near(body, (255, 255, 255), tol=40).any(axis=0))
+    assert white[-1] >= 8 + CHAR_PX * longest - 10, "the longest line is cut"
+    # the notice: yellow text, as wide as its whole message
+    yellow = np.flatnonzero(near(img, NOTICE_RGB, tol=8).any(axis=0))  # (the pins are (255, 217, 51))
+    message = after_p["notice"]
+    assert float(row["message_over"]) <= 0 and len(yellow)
+    assert yellow[-1] - yellow[0] >= CHAR_PX * min(len(message), (420 - 16) // CHAR_PX) - 12, "the notice is cut"
+    # the screenshot shows what was on screen before p: no notice in it
+    saved = sorted(tmp_path.glob("springs_screenshot_*.png"))
+    assert len(saved) == 1
+    assert not near(np.asarray(Image.open(saved[0]).convert("RGB")).astype(int), NOTICE_RGB, tol=8).any()
+
+
+def test_a_small_window_folds_rare_rows_and_every_label_fits(display, tmp_path):
+    """--size 480x360: the panel takes 42 % of the width (200 px), within the height, its labels
+    short enough to show whole and the rarely used rows folded behind "all controls"."""
+    win = Window(display, tmp_path, "springs", "--size", "480x360")
+    renderer_or_skip(win, "ggui")
+    try:
+        row = win.settle(5)
+    finally:
+        assert win.quit() == 0
+    assert float(row["panel_w"]) <= 0.45 * 480 and float(row["panel_h"]) <= 360 - 12
+    assert float(row["text_over"]) <= 0 and float(row["label_over"]) <= 0 and int(row["folded"]) >= 3
+
+
+def test_the_all_frame_mode_shows_the_step_and_its_stability(display, tmp_path):
+    """i: one tick of the whole frame. The HUD's stability line stays, with z for the frame's own
+    step (the frame's wall time), and says UNSTABLE for RK4 at the default stiffness (z ~ 7 at
+    60 frames/s, limit 2.83) before the divergence alert."""
+    win = Window(display, tmp_path, "springs")
+    renderer_or_skip(win, "ggui")
+    try:
+        fixed = win.settle(3)
+        omega = float(fixed["z"]) / (1 / 240)
+        win.key("i")
+        win.settle(10)
+        rows = [r for r in win.rows() if r["interpolated"] == "0" and r["diverged"] == "0"]
+    finally:
+        assert win.quit() == 0
+    assert rows, "no frame of the all-frame mode before the divergence"
+    for row in rows:
+        step = min(float(row["wall_ms"]) / 1e3, 0.25)
+        assert float(row["z"]) == pytest.approx(omega * step, rel=1e-3)
+        line = f"z = w_max dt = {float(row['z']):.2f}: {'stable' if row['stable'] == '1' else 'UNSTABLE'}"
+        assert line in row["hud_text"] and f"all-frame mode: dt = the frame, {step * 1e3:.1f} ms" in row["hud_text"]
+    assert any(row["stable"] == "0" and "UNSTABLE" in row["hud_text"] for row in rows)
+    assert all("slowed down" not in row["hud_text"] for row in rows)  # the step is the frame: no slow motion
+
+
+def window_gone(win) -> bool:
+    return not subprocess.run(["xdotool", "search", "--pid", str(win.proc.pid)], env=win.env,
+                              capture_output=True, text=True).stdout.split()
+
+
+def esc_times(win) -> tuple:
+    """Press esc; (seconds until the window is gone, until the process ended)."""
+    start = time.perf_counter()
+    win.key("Escape")
+    gone = None
+    while win.proc.poll() is None and time.perf_counter() - start < 20:
+        if gone is None and window_gone(win):
+            gone = time.perf_counter() - start
+        time.sleep(0.01)
+    return gone, time.perf_counter() - start
+
+
+@pytest.mark.parametrize("name", ["fountain", "charges", "springs"])
+def test_esc_closes_within_half_a_second(display, tmp_path, name):
+    """Each scene at its default size and particle count: esc is read every frame, the window goes
+    first and the runtime ends before the interpreter does; the window is gone within 0.5 s."""
+    from scenes.catalog import SCENES
+
+    win = Window(display, tmp_path, name, "--particles", str(SCENES[name].default_particles))
+    renderer_or_skip(win, "ggui")
+    win.wait_rows(30, timeout=120)
+    gone, ended = esc_times(win)
+    assert win.proc.returncode == 0
+    assert gone is not None and gone < 0.5, f"the window went after {gone} s"
+    assert ended < 1.5, f"the process ended {ended:.2f} s after esc"
+
+
+def test_an_overloaded_scene_keeps_reading_input(display, tmp_path):
+    """8,000 charges: a tick costs tens of ms (hundreds on a loaded machine), so twelve a frame
+    took seconds; a frame now runs the ticks that fit its 80 ms budget (one at least, the rest
+    dropped and counted), so input is read every frame and esc acts within a frame."""
+    from scenes.pacing import FRAME_BUDGET_S
+
+    win = Window(display, tmp_path, "charges", "--particles", "8000")
+    renderer_or_skip(win, "ggui")
+    rows = win.wait_rows(25, timeout=180)[10:]
+    gone, _ = esc_times(win)
+    assert win.proc.returncode == 0
+    tick = sorted(float(r["sim_ms"]) / int(r["ticks"]) for r in rows)[len(rows) // 2] / 1e3
+    cap = max(1, int(FRAME_BUDGET_S // tick))  # about what fits the budget, at the median tick cost
+    assert all(int(r["tick_cap"]) <= max(2, 2 * cap) for r in rows), [r["tick_cap"] for r in rows]
+    assert all(int(r["ticks"]) <= int(r["tick_cap"]) for r in rows) and float(rows[-1]["dropped_per_s"]) > 0
+    walls = sorted(float(r["wall_ms"]) for r in rows)
+    assert walls[len(walls) // 2] / 1e3 <= max(FRAME_BUDGET_S, tick) + 0.15, "frames longer than a tick needs"
+    assert gone is not None and gone < max(0.5, 2 * walls[-1] / 1e3)
+
+
+@pytest.mark.skipif(not shutil.which("import"), reason="needs ImageMagick's import (apt-get install imagemagick)")
+def test_the_start_up_says_what_it_does_before_the_first_frame(display, tmp_path):
+    """A cold kernel cache: building and compiling take seconds; the window says so (a panel
+    of white text in its middle) before the scene's first frame, not a black rectangle."""
+    env_cache = tmp_path / "cache"
+    win_env = dict(TI_OFFLINE_CACHE_FILE_PATH=str(env_cache))
+    log = tmp_path / "springs.csv"
+    env = dict(os.environ, DISPLAY=display, PYTHONPATH=os.getcwd(), **win_env)
+    env.pop("TQ_RENDERER", None)
+    proc = subprocess.Popen([sys.executable, "-m", "scenes.springs", "--size", "480x360", "--log", str(log),
+                             "--out", str(tmp_path)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    said = []
+    try:
+        deadline = time.time() + 120
+        while not (log.exists() and log.read_text().count("\n") >= 2) and time.time() < deadline:
+            ids = subprocess.run(["xdotool", "search", "--pid", str(proc.pid)], env=env, capture_output=True,
+                                 text=True).stdout.split()
+            if ids and not log.exists():
+                path = tmp_path / f"start_{len(said)}.png"
+                if subprocess.run(["import", "-window", ids[-1], str(path)], env=env, capture_output=True).returncode == 0:
+                    img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+                    said.append(near(img[120:240, 60:420], (255, 255, 255), tol=40).sum())
+            time.sleep(0.2)
+        assert log.exists(), "no frame within 120 s"
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    assert said and max(said) > 50, f"before the first frame the window showed no text: {said}"
+
+
 def test_a_resized_window_keeps_the_aspect_ratio(display, tmp_path):
     """After a resize the view widens with the window (round circles): the pointer maps to the
-    world through the new aspect ratio."""
-    from scenes.charges import Charges
-
+    world through the new view, and the box of walls stays where it was."""
     win = Window(display, tmp_path, "charges", "--particles", "100", "--no-hud")
     renderer_or_skip(win, "ggui")
     try:
@@ -322,8 +526,10 @@ def test_a_resized_window_keeps_the_aspect_ratio(display, tmp_path):
         win.settle(5)
         win.move(450, 150)
         row = win.settle(5)
-        width = Charges.view_height * 600 / 300  # the view's width follows the new window
-        assert float(row["pointer_x"]) == pytest.approx(Charges.view_center[0] + (450 / 600 - 0.5) * width, abs=0.03)
-        assert float(row["pointer_y"]) == pytest.approx(Charges.view_center[1], abs=0.03)
+        assert float(row["view_w"]) / float(row["view_h"]) == pytest.approx(600 / 300, rel=1e-6)
+        x, y = world_xy(450, 150, row, size=(600, 300))
+        assert float(row["pointer_x"]) == pytest.approx(x, abs=0.02)
+        assert float(row["pointer_y"]) == pytest.approx(y, abs=0.02)
+        assert float(row["view_h"]) == pytest.approx(2.06)  # the box (2 m and a margin) fills the height
     finally:
         assert win.quit() == 0
