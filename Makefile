@@ -7,12 +7,17 @@ SCENE ?= fountain
 
 .PHONY: venv test demo run report bench clean
 
+# One line of progress per step. The editable install runs with Python's warnings off: setuptools
+# warns in a box about the project's own folders (BuildBackendWarning) on every editable install,
+# and a newcomer's first screen should be the progress and the demo, not that.
 $(STAMP): requirements.txt pyproject.toml
-	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -r requirements.txt
-	$(PY) -m pip install -q --no-deps -e .
-	touch $(STAMP)
+	@test -x $(PY) || { echo "make: creating $(VENV) (first run only) ..."; $(PYTHON) -m venv $(VENV); }
+	@echo "make: installing requirements.txt into $(VENV) (a few minutes the first time) ..."
+	@$(PY) -m pip install -q --upgrade pip
+	@$(PY) -m pip install -q -r requirements.txt
+	@echo "make: installing taichi_quantum itself (editable: your changes take effect without reinstalling) ..."
+	@PYTHONWARNINGS=ignore $(PY) -m pip install -q --no-deps -e .
+	@touch $(STAMP)
 
 venv: $(STAMP)
 
