@@ -27,7 +27,7 @@ from taichi_quantum.builders import TICK
 from .clip import Clip
 from .input import InputState, ScriptedInput
 from .pacing import EnergyMeter, FramePacer, Recent, age_text, finite
-from .panel import free_area
+from .panel import FOLD_BELOW, free_area
 from .render import COLOUR_KIND, Painter, View
 
 _STARTED = time.perf_counter()  # start-to-first-frame is measured from the import of the scenes' app
@@ -169,9 +169,10 @@ class Scene:
         """One line for stderr off screen (the same figures as the alert)."""
         return f"simulation diverged at tick {tick} (t = {time_s:.6g} s): {what}"
 
-    def hud(self, compact: bool = False, running: bool = True) -> list:
+    def hud(self, compact: bool = False, running: bool = True, small: bool = False) -> list:
         """Scene-specific HUD lines; compact: leave out what the widgets show (GGUI window);
-        running: the world is being simulated (not paused, not stopped by a divergence)."""
+        running: the world is being simulated (not paused, not stopped by a divergence); small: a
+        small window (short lines, the essential ones)."""
         return []
 
     def widgets(self, ui) -> None:
@@ -280,13 +281,20 @@ class App:
         """The world is simulated this frame (not paused, not stopped by a divergence)."""
         return not self.paused and self.alert is None
 
+    @property
+    def small(self) -> bool:
+        """A small window or image: the HUD's lines short, its rarely read ones left out."""
+        w, h = self.renderer.size
+        return w < FOLD_BELOW[0] or h < FOLD_BELOW[1]
+
     def hud_lines(self) -> list:
         """The HUD text, every figure of this frame: paused, the time stands and no tick runs;
         stopped by a divergence, so does everything that follows the simulation. Off screen (PNG
         frames) it gives the simulated time and the frame, not the wall clock, and no key legend; in
-        a GGUI window the widgets show the toggles."""
-        w, compact, off = self.world, self.compact, self.args.offscreen
-        state = "paused" if self.paused else "stopped" if self.alert else f"{self.ticks} ticks/frame"
+        a GGUI window the widgets show the toggles. Small windows get the short lines."""
+        w, compact, off, small = self.world, self.compact, self.args.offscreen, self.small
+        state = "paused" if self.paused else "stopped" if self.alert else \
+            f"{self.ticks} ticks" + ("" if small else "/frame")
         lines = [] if compact else [self.scene.title]
         lines.append(f"t = {w.time:.3f} s, frame {self.frame}" if off else f"{self.fps:.1f} frames/s, {state}")
         if off:
@@ -294,27 +302,30 @@ class App:
         if not off or self.sim_ratio < SLOW_MOTION_BELOW or not self.running:
             lines += self.time_lines()
         delta = f"delta {w.delta * 1e3:.3g} ms" if w.delta is not None else "all-frame mode"
-        lines += [f"{w.count:,} particles, {delta}", f"integrator {w.integrator}"]
-        if not compact:
+        lines.append(f"{w.count:,} particles" if small else f"{w.count:,} particles, {delta}")
+        if not small:
+            lines.append(f"integrator {w.integrator}")
+        if not compact and not small:
             lines.append(f"gravity {'on' if w.gravity_enabled else 'off'}, "
                          f"{'interpolated' if w.delta is not None else 'step = frame'}")
         lines += self.energy_lines()
-        lines += self.scene.hud(compact, self.running)
+        lines += self.scene.hud(compact, self.running, small)
         if self.paused:
             lines.append("PAUSED (space)")
         return lines
 
     def energy_lines(self) -> list:
-        m = self.meter
+        m, small = self.meter, self.small
         if not self.scene.energy_meaningful or self.alert:
             return []
         if m.value is None:
             return [] if self.args.offscreen else \
                 ["energy: one measurement takes {:.0f} ms, not measured".format(m.cost_s * 1e3) if m.skipped
                  else "energy: measuring ..."]
-        e = m.value
-        return [f"energy {e['total']:.5g} J ({age_text(m, time.perf_counter(), self.args.offscreen)})",
-                f"  kinetic {e['kinetic']:.4g} J"]
+        e, age = m.value, age_text(m, time.perf_counter(), self.args.offscreen)
+        if small:
+            return [f"energy {e['total']:.4g} J, {age}"]
+        return [f"energy {e['total']:.5g} J ({age})", f"  kinetic {e['kinetic']:.4g} J"]
 
     def say(self, message: str, seconds: float = 4.0) -> None:
         """Show a notice (yellow, top right) for ``seconds`` (inf: until cleared)."""
@@ -334,20 +345,20 @@ class App:
         """The HUD's honest clock: paused, stopped, real time, or the slow-motion factor with the
         ticks dropped per second lately and what drops them (the scene's tick cap, or the wall-time
         budget of a window frame)."""
+        small = self.small
         if self.paused:
             return ["paused: no time passes"]
         if self.alert:
-            return ["stopped: the simulation diverged"]
+            return ["stopped: diverged" if small else "stopped: the simulation diverged"]
         if self.sim_ratio >= SLOW_MOTION_BELOW:
-            return [f"real time (simulated / real x{self.sim_ratio:.2f})"]
-        lines = [f"slow motion x{self.sim_ratio:.2f} (simulated / real)"]
+            return [f"real time x{self.sim_ratio:.2f}" if small else f"real time (simulated / real x{self.sim_ratio:.2f})"]
+        lines = [f"slow motion x{self.sim_ratio:.2f}" if small else f"slow motion x{self.sim_ratio:.2f} (simulated / real)"]
         rate = self.dropped_rate()
         if rate > 0:
-            tick = self.pacer.tick_s
-            budget = not self.args.offscreen and self.world.max_ticks_per_frame < self.cap and tick
-            why = (f"{self.world.max_ticks_per_frame} of {tick * 1e3:.0f} ms fit a frame" if budget
-                   else f"cap {self.world.max_ticks_per_frame}/frame")
-            lines.append(f"{rate:,.0f} ticks/s dropped ({why})")
+            tick, cap = self.pacer.tick_s, self.world.max_ticks_per_frame
+            budget = not self.args.offscreen and cap < self.cap and tick
+            why = f"{cap} of {tick * 1e3:.0f} ms fit a frame" if budget else f"cap {cap}/frame"
+            lines.append(f"{rate:,.0f} ticks/s dropped" + ("" if small else f" ({why})"))
         return lines
 
     # -- one frame ---------------------------------------------------------------------------------

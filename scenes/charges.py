@@ -194,6 +194,7 @@ class Charges(Scene):
         self.world.respawn(ids, xo, vo)
 
     def paint(self, frame_dt: float) -> float:
+        self.painter.clamp_box = self.box if self.walls else None  # drawn inside the walls
         q = self.pointer.charge
         colour = (1.0, 0.55, 0.35) if q > 0 else (0.45, 0.8, 1.0) if q < 0 else (0.55, 0.55, 0.55)
         self.painter.mark(self.view.to_screen(self.pointer.position), colour)
@@ -209,7 +210,9 @@ class Charges(Scene):
         q = self.pointer.charge
         return "uncharged" if q == 0 else f"{'+' if q > 0 else '-'}{abs(q):g} C"
 
-    def hud(self, compact: bool = False, running: bool = True) -> list:
+    def hud(self, compact: bool = False, running: bool = True, small: bool = False) -> list:
+        if small:
+            return [f"pointer {self.pointer_label()}"]
         lines = [f"pointer charge {self.pointer_label()}", "orange +1 C, blue -1 C"]
         if compact:
             return lines

@@ -160,9 +160,11 @@ class Fountain(Scene):
     def alive(self) -> int:
         return int(np.count_nonzero(self.born > -np.inf))
 
-    def hud(self, compact: bool = False, running: bool = True) -> list:
+    def hud(self, compact: bool = False, running: bool = True, small: bool = False) -> list:
         colour = "age" if self.colour_mode == COLOUR_AGE else "speed"
         n = len(self.ids)
+        if small:
+            return [f"rate {self.rate:,.0f} /s", f"  at most {self.rates.high:,.0f}: pool", f"in flight {self.alive:,}"]
         lines = [f"emission {self.rate:,.0f} /s, at most {self.rates.high:,.0f}:",
                  f"  the pool of {n:,} over a {self.flight_s:.1f} s flight", f"in flight {self.alive:,}"]
         return lines if compact else [*lines, f"colour by {colour}"]

@@ -115,6 +115,9 @@ class Painter:
         #: ``paint`` leaves the last frame on screen (positions and colours) when a particle lies
         #: more than this many view sizes from the view's centre: a blow-up shows its last sane frame.
         self.limit = float("inf")
+        #: World rectangle ((x0, y0), (x1, y1)) the drawn positions are clamped to, or None: the
+        #: charges' walls act once a frame, after the tick that rendered the positions.
+        self.clamp_box = None
         # one upload kernel: Taichi compiles from_numpy and element writes once per field
         self._upload(np.asarray(palette, np.float32),
                      np.asarray(gradient if gradient is not None else [(0, 0, 0)] * 3, np.float32),
@@ -174,11 +177,13 @@ class Painter:
         """Fill pos/colour from ``src`` (the world's render field) unless a particle lies beyond
         ``limit`` view sizes (then the last frame stays); return the largest distance of a particle
         from the view centre in view sizes (1e6 for a non-finite one), for the explosion check."""
-        return self._paint(src, n, ox, oy, sx, sy, mode, now, inv_dt, scale, min(self.limit, 1e30))
+        (x0, y0), (x1, y1) = self.clamp_box if self.clamp_box is not None else ((-1e30, -1e30), (1e30, 1e30))
+        return self._paint(src, n, ox, oy, sx, sy, mode, now, inv_dt, scale, min(self.limit, 1e30), x0, y0, x1, y1)
 
     @ti.kernel
     def _paint(self, src: ti.template(), n: ti.i32, ox: ti.f32, oy: ti.f32, sx: ti.f32, sy: ti.f32,
-               mode: ti.i32, now: ti.f32, inv_dt: ti.f32, scale: ti.f32, limit: ti.f32) -> ti.f32:
+               mode: ti.i32, now: ti.f32, inv_dt: ti.f32, scale: ti.f32, limit: ti.f32, x0: ti.f32, y0: ti.f32,
+               x1: ti.f32, y1: ti.f32) -> ti.f32:
         self._extent[None] = 0.0
         for i in range(n):  # first the extent, so a blown-up state never overwrites the last frame
             p = src[i]
@@ -190,6 +195,7 @@ class Painter:
             if self._extent[None] <= limit:
                 if i < n:
                     p = src[i]
+                    p = ti.Vector([ti.min(ti.max(p.x, x0), x1), ti.min(ti.max(p.y, y0), y1)])
                     self.pos[i] = ti.Vector([(p.x - ox) * sx, (p.y - oy) * sy])
                     if mode == 0:
                         self.colour[i] = self.palette[self.kind[i]]

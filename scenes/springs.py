@@ -245,13 +245,20 @@ class Springs(Scene):
         renderer.circles(self.painter, self.world.count, self.radius_px)
         renderer.marker(self.painter, 5.0)
 
-    def hud(self, compact: bool = False, running: bool = True) -> list:
+    def hud(self, compact: bool = False, running: bool = True, small: bool = False) -> list:
         limit, z = self.stability_limit(), self.z()
+        verdict = "stable" if z <= limit else "UNSTABLE"
+        if small:
+            lines = [f"springs {self.stiffness:,.0f} N/m", f"z = w_max dt = {z:.2f}",
+                     f"  {verdict} ({self.world.integrator})"]
+            if self.world.delta is None:
+                lines.append(f"  dt = frame, {self.step() * 1e3:.1f} ms")
+            return lines
         lines = [f"springs {self.stiffness:,.0f} N/m, pins {self.pin_stiffness:,.0f}, mouse {self.drag_stiffness:,.0f}",
                  f"  springs {STIFFNESS.text()}"]
         if not compact:
             lines.append(f"damping {self.world.damping:.2f}: velocity kept per second")
-        lines.append(f"z = w_max dt = {z:.2f}: {'stable' if z <= limit else 'UNSTABLE'} (limit {limit:.3g})")
+        lines.append(f"z = w_max dt = {z:.2f}: {verdict} (limit {limit:.3g})")
         if self.world.delta is None:
             lines.append(f"  all-frame mode: dt = the frame, {self.step() * 1e3:.1f} ms")
         elif z > limit and running:

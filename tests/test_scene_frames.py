@@ -149,7 +149,8 @@ def test_recent_figures_cover_the_last_second():
 def test_the_hud_tells_this_frames_figures(tmp_path):
     """Paused: no ticks a frame, no slow motion, the time stands; diverged: stopped, no slow
     motion line from the springs; the drop rate is the last second's, not a lifetime total."""
-    rec = Recorder(Fountain, tmp_path, "--particles", "3000", "--frames", "20", "--every", "20", "--delta", "0.001")
+    rec = Recorder(Fountain, tmp_path, "--particles", "3000", "--frames", "20", "--every", "20", "--delta", "0.001",
+                   "--size", "640x480")
     try:
         a = rec.run()  # 1 ms ticks, at most 12 of the 16.7 a frame: slow motion
         assert a.time_lines()[0].startswith("slow motion") and "ticks/s dropped (cap 12/frame)" in a.time_lines()[1]
@@ -160,7 +161,7 @@ def test_the_hud_tells_this_frames_figures(tmp_path):
         assert a.time_lines() == ["paused: no time passes"]
     finally:
         rec.close()
-    rec = Recorder(Springs, tmp_path, "--frames", "400", "--every", "400", "--integrator", "euler")
+    rec = Recorder(Springs, tmp_path, "--frames", "400", "--every", "400", "--integrator", "euler", "--size", "640x480")
     try:
         a = app.App(rec.scene, rec.renderer, rec.args, cli.script_from(rec.args, Springs))
         assert a.run() == 1  # diverged

@@ -258,7 +258,8 @@ def test_fountain_recycles_oldest_first():
 def test_fountain_emits_its_rate_per_simulated_second(offscreen):
     """1 ms ticks, at most 12 a frame: off screen's 1/60 s frames need 16.7, so the cap drops part of
     each frame (slow motion); the emission still follows simulated time: rate x tick_time."""
-    r = offscreen(Fountain, "--frames", "30", "--every", "30", "--delta", "0.001", "--particles", "20000")
+    r = offscreen(Fountain, "--frames", "30", "--every", "30", "--delta", "0.001", "--particles", "20000",
+                  "--size", "640x480")  # the HUD's long lines (small images get short ones)
     rows = r.rows
     cap = Fountain.max_ticks_per_frame
     assert all(int(row["ticks"]) == cap for row in rows)  # the cap binds every frame
