@@ -97,7 +97,7 @@ class Scene:
     max_ticks_per_frame = 12
     exploded_views = EXPLODED_VIEWS  # see explosion_check; the painter keeps the last frame within it
     reset_requested = False  # set by ``handle`` to have the app reset (clearing a divergence alert)
-    script: dict = {}  # default scripted input of headless runs
+    script: dict = {}  # default scripted input of headless runs (pointer: fractions of ``content``)
 
     def __init__(self, options: Options):
         self.options = options
@@ -369,6 +369,10 @@ class App:
         scripted = self.script.poll(self.frame)
         if not self.script.script.get("pointer"):
             scripted.pointer = live.pointer
+        elif self.script.space == "content":  # a scene's own script: fractions of its content rectangle
+            (cx, cy), (cw, ch) = self.scene.content
+            x, y = scripted.pointer
+            scripted.pointer = tuple(self.scene.view.to_screen((cx + (x - 0.5) * cw, cy + (y - 0.5) * ch)))
         return InputState(scripted.pointer, scripted.held | live.held, live.pressed + scripted.pressed)
 
     def over_hud(self, pointer) -> bool:

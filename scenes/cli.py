@@ -58,7 +58,7 @@ def build_parser(scene_cls) -> argparse.ArgumentParser:
               '  {"pointer": [[frame, x, y], ...], "hold": [["LMB", first, last], ...], "keys": [[frame, "g"], ...]}\n'
               "  pointer: key frames, linear in between; hold: a mouse button (LMB/RMB/MMB) held for frames\n"
               "  first..last-1; keys: a key pressed at a frame. Without --script, --offscreen plays the scene's\n"
-              "  default script.\n\n"
+              "  default script (its pointer in fractions of the scene's own rectangle, wherever the view puts it).\n\n"
               f"renderer: GGUI (Vulkan) by default; without Vulkan the ti.GUI fallback is used (also forced by\n"
               f"  --renderer fallback or {RENDERER_ENV}=fallback). Software Vulkan: apt-get install mesa-vulkan-drivers.\n"
               "off screen: DIR gets NAME_00000.png ... (every K-th frame), NAME_stats.csv (per frame: time, ticks,\n  dropped_time, sim_ratio (simulated / real time, the HUD's slow-motion figure),\n"
@@ -138,7 +138,7 @@ def script_from(args, scene_cls) -> ScriptedInput | None:
     """--script if given, else the scene's default script off screen, else none (live input only)."""
     if args.script_data is not None:
         return ScriptedInput(args.script_data)
-    return ScriptedInput(scene_cls.script) if args.offscreen else None
+    return ScriptedInput(scene_cls.script, space="content") if args.offscreen else None
 
 
 def run(scene_cls, argv=None, init: bool = True, retry_window: bool = False) -> int:

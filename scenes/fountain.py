@@ -49,7 +49,7 @@ class Fountain(Scene):
     background = (0.02, 0.02, 0.05)
     energy_meaningful = False  # drag and recycling make the energy meaningless here
     explosion_check = False  # parked particles are far away on purpose
-    script = {"pointer": [[0, 0.5, 0.12], [60, 0.5, 0.12], [120, 0.35, 0.2], [180, 0.65, 0.2]],
+    script = {"pointer": [[0, 0.5, 0.12], [60, 0.5, 0.12], [120, 0.23, 0.2], [180, 0.77, 0.2]],
               "keys": [[150, "c"]]}
 
     speed_range = (5.0, 8.5)  # m/s, launch speed

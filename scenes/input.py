@@ -45,8 +45,13 @@ class ScriptedInput:
          "keys":    [[frame, "g"], ...]}           # a key pressed at a frame
     """
 
-    def __init__(self, script: dict):
+    #: What the pointer's x, y are fractions of: "window" (a --script file), or "content" (a scene's
+    #: default script: its content rectangle, wherever the view puts it beside the HUD).
+    space = "window"
+
+    def __init__(self, script: dict, space: str = "window"):
         self.script = check_script(script)
+        self.space = space
         path = sorted(self.script.get("pointer", []), key=lambda p: p[0])
         self._frames = np.array([p[0] for p in path], dtype=float)
         self._xy = np.array([p[1:] for p in path], dtype=float).reshape(-1, 2)

@@ -38,7 +38,7 @@ class Springs(Scene):
     default_size = (960, 600)  # the cloth beside the HUD panel
     content = ((0.0, -0.25), (3.3, 3.4))  # the cloth, its pins and the room it sags into (m)
     background = (0.03, 0.035, 0.05)
-    script = {"pointer": [[0, 0.5, 0.2], [10, 0.5, 0.2], [50, 0.85, 0.08], [90, 0.25, 0.3], [100, 0.25, 0.3]],
+    script = {"pointer": [[0, 0.5, 0.2], [10, 0.5, 0.2], [50, 0.9, 0.08], [90, 0.16, 0.3], [100, 0.16, 0.3]],
               "hold": [["LMB", 10, 100]]}
 
     mass = 0.02  # kg per particle
