@@ -8,6 +8,9 @@ In one run it measures, side by side on the same machine:
   engine's state after a few ticks from the same start (so the speed-up compares equal work),
 * the launch overhead (``overhead``): one bare Taichi kernel launch, and per tick or frame the
   cost of ``tick()`` calls against one ``run()``/``simulate()`` of small worlds, as ratios to it,
+* implicit Euler's cost per tick against stiffness and size (``implicit``,
+  :mod:`~taichi_quantum.bench.implicit`: hanging sheets at k/m 1e4 and 1e8, the 256-oscillator bank
+  against rk4),
 * what a world costs before its physics (``compile``, :mod:`~taichi_quantum.bench.compile`): the
   first world, a second world of the same structure, and an integrator switch back, in a new
   process with an empty and then a filled disk cache,
@@ -36,13 +39,14 @@ from taichi_quantum.progress import Progress
 
 from .doc import FOUNTAIN_BYTES, markdown, targets, targets_markdown, write_doc
 from .compile import bench_compile
+from .implicit import bench_implicit
 from .harness import BENCH_INTEGRATORS, Result, Timer, add_run_flags, bench_triad, load_average
 from .workloads import PAIR_WORKLOADS, bench_overhead, bench_pair, bench_small, kernel_profile
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "benchmarks.md"
 SCENE_WORKLOADS = ("scenes", "startup")  # rows measured by python -m scenes.bench
-WORKLOADS = ("triad", "fountain", "springs", "charges", "small", "overhead", "compile") + SCENE_WORKLOADS
+WORKLOADS = ("triad", "fountain", "springs", "charges", "small", "overhead", "compile", "implicit") + SCENE_WORKLOADS
 
 
 def scene_rows(args, emit) -> None:
@@ -121,7 +125,7 @@ def main(argv=None) -> int:
                 print(json.dumps(asdict(r)), flush=True)
 
     steps = (["triad"] if "triad" in args.workloads else []) + [n for n in PAIR_WORKLOADS if n in args.workloads]
-    steps += [n for n in ("small", "overhead", "compile") if n in args.workloads]
+    steps += [n for n in ("small", "overhead", "compile", "implicit") if n in args.workloads]
     steps += ["scenes"] if set(SCENE_WORKLOADS) & set(args.workloads) else []
     with Progress(len(steps)) as progress:
         if "triad" in args.workloads:
@@ -145,6 +149,10 @@ def main(argv=None) -> int:
         if "compile" in args.workloads:  # child processes: a new process is a real one
             emit(bench_compile())
             progress.advance("compile")
+        if "implicit" in args.workloads:  # f64 (the solver's studies' precision), then back to f32
+            emit(bench_implicit(max(3, args.repeats // 2)))
+            tq.init(arch=args.arch, precision="f32", threads=args.threads, fast_math=args.fast_math)
+            progress.advance("implicit")
         if set(SCENE_WORKLOADS) & set(args.workloads):
             scene_rows(args, emit)
             progress.advance("scenes")

@@ -80,6 +80,7 @@ def targets(results) -> list:
     rows += overhead_targets(results)
     rows += peer_targets(results)
     rows += compile_targets(results)
+    rows += implicit_targets(results)
     for name in SCENES:
         s = find(results, f"scene:{name}", "scene", kind="target")
         if s:
@@ -229,6 +230,40 @@ def compile_targets(results) -> list:
     if warm is not None:
         rows.append(("compile (issue 19): a new process's first world, first run(10): <= 1 s", f"{warm:.2f} s",
                      warm <= 1.0))
+    return rows
+
+
+def implicit_targets(results) -> list:
+    """Issue 22's targets from the ``implicit`` rows (see ``bench.implicit``)."""
+    def sheet(side, k):
+        return next((r for r in results if r.workload == "implicit" and r.extra.get("kind") == "sheet"
+                     and r.extra["side"] == side and r.extra["k_per_m"] == k), None)
+
+    def bank(integrator):
+        return next((r for r in results if r.workload == "implicit" and r.extra.get("kind") == "bank"
+                     and r.integrator == integrator), None)
+
+    rows = []
+    s64, s64soft, s128 = sheet(64, 1e8), sheet(64, 1e4), sheet(128, 1e8)
+    if s64:
+        rows.append(("implicit (issue 22): 64x64 sheet at k/m = 1e8: <= 20 ms per tick",
+                     f"{s64.value:.1f} ms, {s64.extra['iterations']} iterations", s64.value <= 20))
+    if s64 and s128:
+        ratio = s128.value / s64.value
+        rows.append(("implicit (issue 22): 128x128 costs <= 5x 64x64 (k/m = 1e8)", f"{ratio:.2f}x", ratio <= 5))
+    if s64 and s64soft:
+        ratio = s64.value / s64soft.value
+        rows.append(("implicit (issue 22): k/m = 1e8 costs <= 3x k/m = 1e4 at 64x64", f"{ratio:.2f}x", ratio <= 3))
+    sheets = [r for r in results if r.workload == "implicit" and r.extra.get("kind") == "sheet"]
+    if sheets:
+        bad = [r.size for r in sheets if not r.extra["converged"]]
+        rows.append(("implicit (issue 22): every tick converges", "all" if not bad else "not: " + ", ".join(bad),
+                     not bad))
+    bi, br = bank("implicit_euler"), bank("rk4")
+    if bi and br:
+        ratio = bi.value / br.value
+        rows.append(("implicit (issue 22): 256-oscillator bank <= 3x rk4 per tick through run()",
+                     f"{bi.value:.1f} / {br.value:.1f} µs = {ratio:.2f}x", ratio <= 3))
     return rows
 
 

@@ -6,6 +6,9 @@
   tick, and whether every tick converged.
 * The studies' bank of 256 independent oscillators (fixed springs only): implicit_euler against rk4,
   µs per tick through ``run()``.
+* The springs scene's world (``workloads.springs_scene_world``, f32, 1/240 s ticks) with
+  implicit_euler at 300, 26,000 and 100,000 N/m (the default, a middle value and the keys' cap):
+  ms per tick; real time needs four ticks per 1/60 s frame.
 """
 from __future__ import annotations
 
@@ -19,8 +22,11 @@ from taichi_quantum.builders import hanging_sheet, oscillator_bank
 from taichi_quantum.errors import ConvergenceWarning
 
 from .harness import Result
+from .workloads import springs_scene_world
 
 SHEETS = (32, 64, 128)
+SCENE_STIFFNESS = (300.0, 26_000.0, 100_000.0)
+SCENE_TICK = 1 / 240
 STIFFNESS = (1e4, 1e8)
 SHEET_DT = 1 / 60
 BANK = 256
@@ -62,11 +68,32 @@ def _bank_row(integrator: str, ticks: int, repeats: int) -> Result:
                       float(times.min()), float(times.max()), repeats, extra={"kind": "bank"})
 
 
-def bench_implicit(repeats: int = 3, sheets=SHEETS) -> list[Result]:
-    """The sheet rows (f64) and the bank rows; re-initialises Taichi in f64 (the caller restores
-    its own runtime afterwards)."""
-    tq.init(arch="cpu", precision="f64")
+def _scene_rows(repeats: int) -> list[Result]:
     rows = []
+    with springs_scene_world() as world:
+        world.integrator = "implicit_euler"
+        for k in SCENE_STIFFNESS:
+            world.generators[0].stiffness = k
+            world.run(40, SCENE_TICK)
+            times = []
+            for _ in range(repeats):
+                start = time.perf_counter()
+                world.run(40, SCENE_TICK)
+                times.append((time.perf_counter() - start) / 40 * 1e3)
+            times = np.array(times)
+            rows.append(Result("implicit", "engine", "implicit_euler", f"springs scene, {k:,.0f} N/m", "ms/tick",
+                               float(np.median(times)), float(times.min()), float(times.max()), repeats,
+                               extra={"kind": "scene", "stiffness": k, "iterations": world.solver.iterations,
+                                      "real_time": bool(np.median(times) * 4 <= 1e3 / 60)}))
+    return rows
+
+
+def bench_implicit(repeats: int = 3, sheets=SHEETS) -> list[Result]:
+    """The scene rows (f32), the sheet rows (f64) and the bank rows; re-initialises Taichi (the caller
+    restores its own runtime afterwards)."""
+    tq.init(arch="cpu", precision="f32")
+    rows = _scene_rows(repeats)
+    tq.init(arch="cpu", precision="f64")
     for side in sheets:
         for k in STIFFNESS:
             rows.append(_sheet_row(side, k, ticks=max(1, 4096 // (side * side) * 4), repeats=repeats))
