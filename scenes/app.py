@@ -357,7 +357,7 @@ class App:
         if rate > 0:
             tick, cap = self.pacer.tick_s, self.world.max_ticks_per_frame
             budget = not self.args.offscreen and cap < self.cap and tick
-            why = f"{cap} of {tick * 1e3:.0f} ms fit a frame" if budget else f"cap {cap}/frame"
+            why = f"budget: {cap} ticks of {tick * 1e3:.0f} ms a frame" if budget else f"cap {cap}/frame"
             lines.append(f"{rate:,.0f} ticks/s dropped" + ("" if small else f" ({why})"))
         return lines
 

@@ -14,15 +14,19 @@ from collections import deque
 #: The wall time a window frame aims at (input, simulation, energy, drawing): at most 0.1 s, so a
 #: frame is read and drawn at least 10 times a second; the pacer fits the ticks into what is left.
 FRAME_BUDGET_S = 0.08
+#: The simulation may always take this share of the budget, however slow the drawing is (a loaded
+#: machine drew the springs in 60-80 ms: the budget alone would leave one 2 ms tick a frame).
+SIM_SHARE = 0.3
 RECENT_S = 1.0  # frames/s, the simulated / real ratio and the drop rate cover the last second
 PACER_SAMPLES = 9  # the tick and frame costs are medians of this many recent frames
 
 
 class FramePacer:
     """The ticks one window frame may run: as many as fit the frame budget, from the medians of
-    the recent cost of a tick and of the rest of a frame (input, energy, drawing), at least one and
-    at most the scene's cap. The world drops the ticks beyond it and counts them (slow motion),
-    exactly as it does beyond its tick cap. Until a tick has been timed a frame runs one."""
+    the recent cost of a tick and of the rest of a frame (input, energy, drawing), or as many as
+    fit :data:`SIM_SHARE` of the budget if more; at least one and at most the scene's cap. The
+    world drops the ticks beyond it and counts them (slow motion), exactly as it does beyond its
+    tick cap. Until a tick has been timed a frame runs one."""
 
     def __init__(self, cap: int, budget_s: float = FRAME_BUDGET_S):
         self.cap, self.budget_s = cap, budget_s
@@ -41,7 +45,9 @@ class FramePacer:
         tick = self.tick_s
         if tick is None:
             return 1
-        return int(min(self.cap, max(1, (self.budget_s - self.rest_s) // max(tick, 1e-9))))
+        tick = max(tick, 1e-9)
+        fit = max((self.budget_s - self.rest_s) // tick, SIM_SHARE * self.budget_s // tick)
+        return int(min(self.cap, max(1, fit)))
 
     def record(self, ticks: int, sim_s: float, frame_s: float) -> None:
         """A frame ran ``ticks`` ticks in ``sim_s`` s of its ``frame_s`` s (leave out frames that compiled)."""
@@ -105,14 +111,23 @@ class EnergyMeter:
     (``tick_time``) of the state measured; ``wall``: the clock time it was taken."""
 
     CHEAP_S = 0.002
-    MOST_S = 0.25 * FRAME_BUDGET_S  # one measurement beyond this would stall a frame: not measured
+    MOST_S = 0.25 * FRAME_BUDGET_S  # a measurement beyond this would stall a frame: measured rarely
+    RETRY_S = 10.0  # how often a costly measurement is still taken (its cost may have been a fluke)
     every_frame = False  # set by the app when the scene wants the energy's growth frame by frame
 
     def __init__(self):
         self.value = self.at = self.wall = None
-        self.cost_s = 0.0  # the last measurement's wall time
-        self.skipped = False  # too costly to measure in a window
+        self._costs = deque(maxlen=5)  # recent measurements' wall times (the first, compiling, left out)
+        self.skipped = False  # too costly to measure in a window every time
         self._first = True
+
+    @property
+    def cost_s(self) -> float:
+        return statistics.median(self._costs) if self._costs else 0.0
+
+    @cost_s.setter
+    def cost_s(self, value: float) -> None:
+        self._costs.append(value)
 
     def age(self, now: float) -> float | None:
         return None if self.wall is None else max(0.0, now - self.wall)
@@ -123,9 +138,11 @@ class EnergyMeter:
         if offscreen:
             due = written
         else:
-            self.skipped = self.cost_s > self.MOST_S
-            due = not self.skipped and (self.wall is None or self.every_frame or self.cost_s <= self.CHEAP_S
-                                        or now - self.wall >= 10 * self.cost_s)
+            cost = self.cost_s
+            self.skipped = cost > self.MOST_S
+            since = math.inf if self.wall is None else now - self.wall
+            due = since >= self.RETRY_S if self.skipped else \
+                self.every_frame or cost <= self.CHEAP_S or since >= 10 * cost
         if not due:
             return False
         self.value = world.energy()

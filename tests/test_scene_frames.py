@@ -127,8 +127,38 @@ def test_the_pacer_fits_the_ticks_into_the_frame_budget():
         p.record(ticks=4, sim_s=0.002, frame_s=0.012)
     assert p.allowed() == 12  # cheap ticks: the scene's cap
     for _ in range(9):
+        p.record(ticks=1, sim_s=0.002, frame_s=0.080)
+    assert p.allowed() == 12  # slow drawing: the ticks still get their share of the budget (24 ms)
+    for _ in range(9):
         p.record(ticks=1, sim_s=0.300, frame_s=0.320)
     assert p.allowed() == 1  # a tick over the budget: one a frame, never none
+
+
+def test_a_costly_energy_is_measured_rarely_not_never():
+    """The world's energy() in a window: every frame while cheap; a measurement over a quarter of
+    the frame budget makes it rare (every RETRY_S), and a cheap one again makes it frequent."""
+    class World:
+        tick_time, cost = 0.0, 0.0
+
+        def energy(self):
+            time.sleep(self.cost)
+            return {"kinetic": 1.0, "potential": 1.0, "total": 2.0}
+
+    world, meter = World(), pacing.EnergyMeter()
+    assert meter.update(world, False, offscreen=False)  # the first (it compiles: its cost is left out)
+    assert meter.update(world, False, offscreen=False)  # cheap: every frame
+    world.cost = 0.03
+    for _ in range(4):
+        meter.wall = -math.inf  # long ago
+        meter.update(world, False, offscreen=False)
+    assert meter.skipped and not meter.update(world, False, offscreen=False)  # costly: not now
+    meter.wall -= pacing.EnergyMeter.RETRY_S
+    world.cost = 0.0
+    assert meter.update(world, False, offscreen=False)  # but again after RETRY_S
+    for _ in range(4):
+        meter.wall = -math.inf
+        meter.update(world, False, offscreen=False)
+    assert not meter.skipped and meter.update(world, False, offscreen=False)
 
 
 def test_recent_figures_cover_the_last_second():
