@@ -474,7 +474,7 @@ class PublicApi(RuleBasedStateMachine):
             "v shape": lambda: ((x, np.zeros((2, 2))), {}, "velocities"),
             "mass": lambda: ((x,), {"masses": data.draw(st.sampled_from([0.0, -1.0, -math.inf, math.nan]))}, "masses"),
             "mass kind": lambda: ((x,), {"masses": data.draw(st.sampled_from(["1", True, None, [1.0, 2.0]]))}, "masses"),
-            "fixed moving": lambda: ((x, np.ones((1, 2))), {"masses": math.inf}, "fixed"),
+            "fixed moving": lambda: ((x, np.ones((1, 2))), {"masses": math.inf}, "fixed" if room else "capacity"),
             "charges": lambda: ((x,), {"charges": data.draw(st.sampled_from([math.nan, "1", [1.0, 2.0], None]))},
                                 "charges"),
             "full": lambda: ((np.zeros((room + 1, 2)),), {}, "capacity"),
