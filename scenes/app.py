@@ -143,6 +143,11 @@ class Scene:
         as large as it fits in the ``free`` part of it (x, y, w, h px from the bottom-left), circles round."""
         self.view = View.fit(*self.content, size, free)
 
+    def content_point(self, xy) -> np.ndarray:
+        """World coordinates (m) of ``xy`` in fractions of ``content`` (a default script's pointer)."""
+        (cx, cy), (cw, ch) = self.content
+        return np.array([cx + (xy[0] - 0.5) * cw, cy + (xy[1] - 0.5) * ch])
+
     @property
     def aspect(self) -> float:
         return self.content[1][0] / self.content[1][1]
@@ -370,9 +375,7 @@ class App:
         if not self.script.script.get("pointer"):
             scripted.pointer = live.pointer
         elif self.script.space == "content":  # a scene's own script: fractions of its content rectangle
-            (cx, cy), (cw, ch) = self.scene.content
-            x, y = scripted.pointer
-            scripted.pointer = tuple(self.scene.view.to_screen((cx + (x - 0.5) * cw, cy + (y - 0.5) * ch)))
+            scripted.pointer = tuple(self.scene.view.to_screen(self.scene.content_point(scripted.pointer)))
         return InputState(scripted.pointer, scripted.held | live.held, live.pressed + scripted.pressed)
 
     def over_hud(self, pointer) -> bool:

@@ -45,7 +45,7 @@ def frame(scene, script: ScriptedInput, index: int) -> tuple:
     """One off-screen frame of ``scene`` without drawing: (ticks run, seconds of its simulation
     part: before_simulate, simulate, after_simulate; the input handling is not counted)."""
     inp = script.poll(index)
-    scene.handle(inp, scene.view.to_world(inp.pointer), False)
+    scene.handle(inp, scene.content_point(inp.pointer), False)  # the default script: content fractions
     start = time.perf_counter()
     scene.before_simulate(OFFSCREEN_FRAME_DT)
     ticks = scene.world.simulate(OFFSCREEN_FRAME_DT)

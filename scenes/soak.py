@@ -120,7 +120,7 @@ def soak_scene(name: str, ticks: int, particles: int | None, integrator: str | N
     def one_frame():
         nonlocal frame
         inp = script.poll(frame % period)  # the scene's default input, replayed in a loop
-        scene.handle(inp, scene.view.to_world(inp.pointer), False)
+        scene.handle(inp, scene.content_point(inp.pointer), False)  # the default script: content fractions
         scene.before_simulate(OFFSCREEN_FRAME_DT)
         world.simulate(OFFSCREEN_FRAME_DT)
         scene.after_simulate()
