@@ -46,8 +46,10 @@ class ParticleState:
     gravity is switched off).
     """
 
-    #: The arrays, in the order the argument pack lists them (see :meth:`members`).
-    NAMES = ("x", "v", "a", "inv_mass", "charge", "e_kin", "e_pot", "gravity", "render")
+    #: The arrays the argument pack lists, in its order (see :meth:`members`); ``render`` is not in
+    #: it (only this module's kernels write it), as Taichi counts every pack member against its 64
+    #: kernel arguments.
+    NAMES = ("x", "v", "a", "inv_mass", "charge", "e_kin", "e_pot", "gravity")
 
     def __init__(self, capacity: int, dim: int, real):
         self.capacity, self.dim, self.real = capacity, dim, real
@@ -71,7 +73,6 @@ class ParticleState:
         for name in ("inv_mass", "charge", "e_kin", "e_pot"):
             types[name] = ti.types.ndarray(real, 1)
         types["gravity"] = ti.types.ndarray(vec, 1)
-        types["render"] = ti.types.ndarray(vector_type(dim, ti.f32), 1)
         return types
 
     def members(self) -> dict:
@@ -80,7 +81,7 @@ class ParticleState:
 
     def destroy(self) -> None:
         """Drop the arrays (Taichi frees an ndarray's memory when it is no longer referenced)."""
-        for name in self.NAMES:
+        for name in self.NAMES + ("render",):
             setattr(self, name, None)
         self._render_field = None
 

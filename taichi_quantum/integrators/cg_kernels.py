@@ -22,9 +22,12 @@ import taichi as ti
 #: Particles per block of the deterministic dot-product reduction.
 BLOCK = 64
 
-#: The 0-d values of the solve, in the solver's ``cg_scalars`` array.
+#: The 0-d values of the solve, in row 2 of the solver's ``cg_part`` array.
 SCALARS = ("rz", "rr", "bb", "alpha", "beta")
 RZ, RR, BB, ALPHA, BETA = range(len(SCALARS))
+
+#: Rows of ``cg_vec``: the solution dv, the residual r and the preconditioned residual z.
+DV_ROW, R_ROW, Z_ROW = range(3)
 
 #: The statistics the host reads back (``cg_stats``, in the world's real type: exact integers):
 #: the last tick's iterations, residual, converged (0/1) and device-side done flag; in the batch:
@@ -38,30 +41,29 @@ STOP_NONE, STOP_NON_FINITE, STOP_RAISE = 0, 1, 2
 
 @functools.lru_cache(maxsize=None)
 def scratch_pack_type(dim: int, real):
-    """The scratch arrays of the CG solve: dv (solution), r (residual), z (preconditioned
-    residual), p (search direction), q (A p; the velocity copy during set-up), precond (inverse
-    diagonal blocks), w_a/w_b (per-particle dot-product terms), part_a/part_b (block sums),
-    ``scalars`` (``SCALARS``) and ``stats`` (``STATS``), each named ``cg_<name>`` (an argument
-    pack's member names are kernel argument names: a local variable of the same name would clash)."""
+    """The scratch arrays of the CG solve, few because Taichi counts every member of every pack
+    against its 64 kernel arguments: ``cg_vec`` (rows ``DV_ROW``, ``R_ROW``, ``Z_ROW``: the solution
+    dv, the residual r, the preconditioned residual z), ``cg_p`` (search direction), ``cg_q`` (A p;
+    the velocity copy during set-up), ``cg_precond`` (inverse diagonal blocks), ``cg_w`` (two rows of
+    per-particle dot-product terms), ``cg_part`` (their block sums) and ``cg_stats`` (``STATS``).
+    The scalars of the iteration (``SCALARS``) are in ``cg_part``'s third row. Each is named
+    ``cg_<name>``: an argument pack's member names are kernel argument names, so a local variable
+    of the same name would clash."""
     vec, mat = ti.types.vector(dim, real), ti.types.matrix(dim, dim, real)
-    types = {f"cg_{name}": ti.types.ndarray(vec, 1) for name in ("dv", "r", "z", "p", "q")}
-    types["cg_precond"] = ti.types.ndarray(mat, 1)
-    for name in ("w_a", "w_b", "part_a", "part_b", "scalars", "stats"):
-        types[f"cg_{name}"] = ti.types.ndarray(real, 1)
-    return ti.types.argpack(**types)
+    return ti.types.argpack(cg_vec=ti.types.ndarray(vec, 2), cg_p=ti.types.ndarray(vec, 1),
+                            cg_q=ti.types.ndarray(vec, 1), cg_precond=ti.types.ndarray(mat, 1),
+                            cg_w=ti.types.ndarray(real, 2), cg_part=ti.types.ndarray(real, 2),
+                            cg_stats=ti.types.ndarray(real, 1))
 
 
 def scratch_arrays(capacity: int, dim: int, real) -> dict:
     """Fresh scratch arrays for ``scratch_pack_type`` (zero-filled)."""
     vec, mat = ti.types.vector(dim, real), ti.types.matrix(dim, dim, real)
-    arrays = {f"cg_{name}": ti.ndarray(vec, capacity) for name in ("dv", "r", "z", "p", "q")}
-    arrays["cg_precond"] = ti.ndarray(mat, capacity)
-    arrays.update({f"cg_{name}": ti.ndarray(real, capacity) for name in ("w_a", "w_b")})
     blocks = (capacity + BLOCK - 1) // BLOCK
-    arrays.update({f"cg_{name}": ti.ndarray(real, blocks) for name in ("part_a", "part_b")})
-    arrays["cg_scalars"] = ti.ndarray(real, len(SCALARS))
-    arrays["cg_stats"] = ti.ndarray(real, len(STATS))
-    return arrays
+    return {"cg_vec": ti.ndarray(vec, (3, capacity)), "cg_p": ti.ndarray(vec, capacity),
+            "cg_q": ti.ndarray(vec, capacity), "cg_precond": ti.ndarray(mat, capacity),
+            "cg_w": ti.ndarray(real, (2, capacity)), "cg_part": ti.ndarray(real, (3, max(blocks, len(SCALARS)))),
+            "cg_stats": ti.ndarray(real, len(STATS))}
 
 
 #: structure key -> its :class:`CGKernels`.
@@ -107,17 +109,18 @@ class CGKernels:
                 sa = ti.cast(0.0, self.real)
                 sb = ti.cast(0.0, self.real)
                 for i in range(b * BLOCK, ti.min(n, (b + 1) * BLOCK)):
-                    sa += c.cg_w_a[i]
-                    sb += c.cg_w_b[i]
-                c.cg_part_a[b] = sa
-                c.cg_part_b[b] = sb
+                    sa += c.cg_w[0, i]
+                    sb += c.cg_w[1, i]
+                c.cg_part[0, b] = sa
+                c.cg_part[1, b] = sb
 
     @ti.func
-    def total(self, n, part: ti.template()):
-        """Sum of the block sums in index order (call from a one-iteration loop: one thread)."""
+    def total(self, c: ti.template(), n, row: ti.template()):
+        """Sum of the block sums of ``cg_part``'s ``row`` in index order (call from a one-iteration
+        loop: one thread)."""
         s = ti.cast(0.0, self.real)
         for b in range((n + BLOCK - 1) // BLOCK):
-            s += part[b]
+            s += c.cg_part[row, b]
         return s
 
     @ti.func
@@ -137,7 +140,7 @@ class CGKernels:
         ti.loop_config(serialize=self.serial)
         for i in range(n):
             c.cg_q[i] = d.v[0, i]
-            c.cg_dv[i] = ti.Vector.zero(self.real, self.dim)
+            c.cg_vec[DV_ROW, i] = ti.Vector.zero(self.real, self.dim)
         ti.loop_config(serialize=self.serial)
         for i in range(n):
             b = ti.Vector.zero(self.real, self.dim)
@@ -154,16 +157,16 @@ class CGKernels:
                 pinv = diag.inverse()
             zi = pinv @ b
             c.cg_precond[i] = pinv
-            c.cg_r[i] = b
-            c.cg_z[i] = zi
+            c.cg_vec[R_ROW, i] = b
+            c.cg_vec[Z_ROW, i] = zi
             c.cg_p[i] = zi
-            c.cg_w_a[i] = b.dot(zi)
-            c.cg_w_b[i] = b.dot(b)
+            c.cg_w[0, i] = b.dot(zi)
+            c.cg_w[1, i] = b.dot(b)
         self.block_sums(c, n, self.always)
         for _ in range(1):
-            c.cg_scalars[RZ] = self.total(n, c.cg_part_a)
-            c.cg_scalars[BB] = self.total(n, c.cg_part_b)
-            c.cg_scalars[RR] = c.cg_scalars[BB]
+            c.cg_part[2, RZ] = self.total(c, n, 0)
+            c.cg_part[2, BB] = self.total(c, n, 1)
+            c.cg_part[2, RR] = c.cg_part[2, BB]
 
     @ti.func
     def iterate(self, d: ti.template(), c: ti.template(), n, h2, live: ti.template()):
@@ -175,36 +178,36 @@ class CGKernels:
                 if d.inv_mass[i] > 0:
                     ap = c.cg_p[i] / d.inv_mass[i] - h2 * self.stiffness_apply(d, i, c.cg_p)
                 c.cg_q[i] = ap
-                c.cg_w_a[i] = c.cg_p[i].dot(ap)
-                c.cg_w_b[i] = 0.0
+                c.cg_w[0, i] = c.cg_p[i].dot(ap)
+                c.cg_w[1, i] = 0.0
         self.block_sums(c, n, live)
         for _ in range(1):
             if live(c):
-                pq = self.total(n, c.cg_part_a)
+                pq = self.total(c, n, 0)
                 # p.Ap > 0 for p != 0 (A is SPD); otherwise stop moving and let the residual report it
-                c.cg_scalars[ALPHA] = c.cg_scalars[RZ] / pq if pq > 0 else 0.0
+                c.cg_part[2, ALPHA] = c.cg_part[2, RZ] / pq if pq > 0 else 0.0
         ti.loop_config(serialize=self.serial)
         for i in range(n):
             if live(c):
-                alpha = c.cg_scalars[ALPHA]
-                c.cg_dv[i] += alpha * c.cg_p[i]
-                ri = c.cg_r[i] - alpha * c.cg_q[i]
+                alpha = c.cg_part[2, ALPHA]
+                c.cg_vec[DV_ROW, i] += alpha * c.cg_p[i]
+                ri = c.cg_vec[R_ROW, i] - alpha * c.cg_q[i]
                 zi = c.cg_precond[i] @ ri
-                c.cg_r[i] = ri
-                c.cg_z[i] = zi
-                c.cg_w_a[i] = ri.dot(zi)
-                c.cg_w_b[i] = ri.dot(ri)
+                c.cg_vec[R_ROW, i] = ri
+                c.cg_vec[Z_ROW, i] = zi
+                c.cg_w[0, i] = ri.dot(zi)
+                c.cg_w[1, i] = ri.dot(ri)
         self.block_sums(c, n, live)
         for _ in range(1):
             if live(c):
-                rz = self.total(n, c.cg_part_a)
-                c.cg_scalars[BETA] = rz / c.cg_scalars[RZ] if c.cg_scalars[RZ] > 0 else 0.0
-                c.cg_scalars[RZ] = rz
-                c.cg_scalars[RR] = self.total(n, c.cg_part_b)
+                rz = self.total(c, n, 0)
+                c.cg_part[2, BETA] = rz / c.cg_part[2, RZ] if c.cg_part[2, RZ] > 0 else 0.0
+                c.cg_part[2, RZ] = rz
+                c.cg_part[2, RR] = self.total(c, n, 1)
         ti.loop_config(serialize=self.serial)
         for i in range(n):
             if live(c):
-                c.cg_p[i] = c.cg_z[i] + c.cg_scalars[BETA] * c.cg_p[i]
+                c.cg_p[i] = c.cg_vec[Z_ROW, i] + c.cg_part[2, BETA] * c.cg_p[i]
 
     @ti.func
     def applies(self, c: ti.template()):
@@ -216,7 +219,7 @@ class CGKernels:
         ti.loop_config(serialize=self.serial)
         for i in range(n):
             if live(c) and d.inv_mass[i] > 0:
-                v1 = d.v[0, i] + c.cg_dv[i]
+                v1 = d.v[0, i] + c.cg_vec[DV_ROW, i]
                 d.x[0, i] += h * v1
                 d.v[0, i] = damp * v1
 
@@ -224,7 +227,7 @@ class CGKernels:
     def begin(self, c: ti.template(), n, tol):
         """After ``setup``: the statistics of a new tick (done at once when b is zero or not finite)."""
         for _ in range(1):
-            b_norm = ti.sqrt(c.cg_scalars[BB])
+            b_norm = ti.sqrt(c.cg_part[2, BB])
             c.cg_stats[ITERS] = 0.0
             c.cg_stats[RESID] = 1.0 if b_norm > 0 else 0.0
             c.cg_stats[DONE] = 0.0 if b_norm > 0 else 1.0
@@ -237,7 +240,7 @@ class CGKernels:
         """Count the iteration, take |r| / |b| and set ``done`` (converged, capped or not finite)."""
         for _ in range(1):
             if c.cg_stats[DONE] == 0:
-                residual = ti.sqrt(c.cg_scalars[RR] / c.cg_scalars[BB])
+                residual = ti.sqrt(c.cg_part[2, RR] / c.cg_part[2, BB])
                 iterations = c.cg_stats[ITERS] + 1
                 c.cg_stats[ITERS] = iterations
                 c.cg_stats[RESID] = residual
