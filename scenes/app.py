@@ -324,9 +324,9 @@ class App:
         if not self.scene.energy_meaningful or self.alert:
             return []
         if m.value is None:
-            return [] if self.args.offscreen else \
-                ["energy: one measurement takes {:.0f} ms, not measured".format(m.cost_s * 1e3) if m.skipped
-                 else "energy: measuring ..."]
+            done = getattr(m, "progress", None)
+            return [] if self.args.offscreen else [f"energy: measuring ({done:.0%} of the pairs)" if done is not None
+                                                   else "energy: measuring ..."]
         e, age = m.value, age_text(m, time.perf_counter(), self.args.offscreen)
         if small:
             return [f"energy {e['total']:.4g} J, {age}"]

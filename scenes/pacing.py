@@ -173,6 +173,11 @@ class ChunkedEnergy(EnergyMeter):
         self._pending = None  # (pairs done, pairs in all, snapshot tick_time, snapshot clock)
         self._s_per_pair = None
 
+    @property
+    def progress(self) -> float | None:
+        """How much of the measurement under way is done (0..1), None between measurements."""
+        return None if self._pending is None else self._pending[0] / max(1, self._pending[1])
+
     def snapshot(self, world) -> int:
         raise NotImplementedError
 

@@ -481,6 +481,15 @@ def test_an_overloaded_scene_keeps_reading_input(display, tmp_path):
     cap = max(1, int(FRAME_BUDGET_S // tick))  # about what fits the budget, at the median tick cost
     assert all(int(r["tick_cap"]) <= max(2, 2 * cap) for r in rows), [r["tick_cap"] for r in rows]
     assert all(int(r["ticks"]) <= int(r["tick_cap"]) for r in rows) and float(rows[-1]["dropped_per_s"]) > 0
+    # the HUD's frames/s is the frames drawn over the last second (the log's wall times say how many)
+    last, span = rows[-1], 0.0
+    drawn = 0
+    for r in reversed(rows):
+        if span + float(r["wall_ms"]) / 1e3 > 1.0 and drawn >= 2:
+            break
+        span += float(r["wall_ms"]) / 1e3
+        drawn += 1
+    assert float(last["fps"]) == pytest.approx(drawn / span, rel=0.35)
     walls = sorted(float(r["wall_ms"]) for r in rows)
     assert walls[len(walls) // 2] / 1e3 <= max(FRAME_BUDGET_S, tick) + 0.15, "frames longer than a tick needs"
     assert gone is not None and gone < max(0.5, 2 * walls[-1] / 1e3)
