@@ -364,6 +364,9 @@ class App:
             budget = not self.args.offscreen and cap < self.cap and tick
             why = f"budget: {cap} ticks of {tick * 1e3:.0f} ms a frame" if budget else f"cap {cap}/frame"
             lines.append(f"{rate:,.0f} ticks/s dropped" + ("" if small else f" ({why})"))
+            if budget and tick > self.pacer.budget_s:  # one tick is more than a frame may take
+                lines.append(f"a tick takes {tick:.1f} s: input is read once a tick" if not small else
+                             f"a tick: {tick:.1f} s")
         return lines
 
     # -- one frame ---------------------------------------------------------------------------------
