@@ -141,16 +141,25 @@ class CGKernels:
         for i in range(n):
             c.cg_q[i] = d.v[0, i]
             c.cg_vec[DV_ROW, i] = ti.Vector.zero(self.real, self.dim)
+        # F0 in its own loop (into p, overwritten below): one loop reading every generator's arrays
+        # and the solver's would bind more than 32 storage buffers, the most a shader gets on Mesa's
+        # software Vulkan (lavapipe: more are silently wrong, then a crash). The same arithmetic.
+        ti.loop_config(serialize=self.serial)
+        for i in range(n):
+            force = ti.Vector.zero(self.real, self.dim)
+            if d.inv_mass[i] > 0:
+                m = 1.0 / d.inv_mass[i]
+                force = m * d.gravity[0]
+                for gen in ti.static(self.generators):
+                    force += gen.force(d, i, d.x[0, i], d.v[0, i], 0)
+            c.cg_p[i] = force
         ti.loop_config(serialize=self.serial)
         for i in range(n):
             b = ti.Vector.zero(self.real, self.dim)
             pinv = ti.Matrix.identity(self.real, self.dim)
             if d.inv_mass[i] > 0:
                 m = 1.0 / d.inv_mass[i]
-                force = m * d.gravity[0]
-                for gen in ti.static(self.generators):
-                    force += gen.force(d, i, d.x[0, i], d.v[0, i], 0)
-                b = h * (force + h * self.stiffness_apply(d, i, c.cg_q))
+                b = h * (c.cg_p[i] + h * self.stiffness_apply(d, i, c.cg_q))
                 diag = m * ti.Matrix.identity(self.real, self.dim)
                 for gen in ti.static(self.implicit):
                     diag -= h * h * gen.jacobian_diagonal(d, i, 0)
