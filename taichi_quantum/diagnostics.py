@@ -24,6 +24,18 @@ from . import _checks
 DEFAULT_ENERGY_GROWTH_LIMIT = 1e6
 
 
+
+def exact_sum(values) -> float:
+    """The sum of ``values`` by ``math.fsum`` (exactly rounded, so it does not depend on the order),
+    or, when an inf or NaN is among them or the sum leaves the float range (where ``fsum`` raises),
+    the IEEE answer: inf, -inf or NaN, never an exception."""
+    values = list(values)
+    try:
+        return math.fsum(values)
+    except (ValueError, OverflowError):
+        with np.errstate(over="ignore", invalid="ignore"):
+            return float(np.sum(np.asarray(values, dtype=np.float64)))
+
 class DivergenceMonitor:
     """The divergence checks' settings and energy reference of one world.
 
@@ -73,7 +85,7 @@ class DivergenceMonitor:
             self.set_reference(None)
             return
         e_kin, e_pot = state.energy_shares(n)
-        self.set_reference(math.fsum(e_kin.tolist() + np.abs(e_pot).tolist()))
+        self.set_reference(exact_sum(e_kin.tolist() + np.abs(e_pot).tolist()))
 
     def energy_violation(self, state, inv_mass: np.ndarray, n: int, serial: bool) -> tuple[int, str] | None:
         """(lowest particle, what was found) if a particle's kinetic energy is above the bound:

@@ -16,14 +16,12 @@ and ``tick`` find a blow-up at the same tick.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from . import _checks
 from .clock import FixedStepClock
 from .control import Control
-from .diagnostics import DivergenceMonitor, likely_cause
+from .diagnostics import DivergenceMonitor, exact_sum, likely_cause
 from .errors import SimulationDiverged
 from .forces import Binding, ForceGenerator
 from .integrators import INTEGRATORS, REGISTRY, ImplicitSolver, StepContext, Stages
@@ -439,7 +437,7 @@ class World(Control):
             return {"kinetic": 0.0, "potential": 0.0, "total": 0.0}
         self.stages.energy(n, self._integrator.lead)
         e_kin, e_pot = self._state.energy_shares(n)
-        kinetic, potential = math.fsum(e_kin.tolist()), math.fsum(e_pot.tolist())
+        kinetic, potential = exact_sum(e_kin.tolist()), exact_sum(e_pot.tolist())
         return {"kinetic": kinetic, "potential": potential, "total": kinetic + potential}
 
     def momentum(self) -> np.ndarray:

@@ -673,11 +673,6 @@ def assert_four_worlds(machine):
     assert len(machine.live) == 4 and machine.a.count == N0 + 1
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason=(
-    "known bug, reported in docs/reliability.md: World.energy() adds the particles' potential shares "
-    "with math.fsum, which raises ValueError('-inf + inf in fsum') when one share overflowed to +inf "
-    "and another to -inf; tick() and check_divergence() raise it too, through the energy reference. "
-    "The fix belongs in world.py (the storage rewrite's file): remove this mark with it."))
 def test_energy_of_an_overflowing_state_raises_nothing():
     """A finite state whose potential overflows: gravity's potential share -m g.x is +inf for the
     particle far up and -inf for the one far down. energy() must answer (a NaN total), and a tick
