@@ -355,8 +355,11 @@ class App:
             return ["paused: no time passes"]
         if self.alert:
             return ["stopped: diverged" if small else "stopped: the simulation diverged"]
-        if self.sim_ratio >= SLOW_MOTION_BELOW:
-            return [f"real time x{self.sim_ratio:.2f}" if small else f"real time (simulated / real x{self.sim_ratio:.2f})"]
+        if self.sim_ratio >= SLOW_MOTION_BELOW:  # (two lines in a window, like slow motion: the panel keeps its size)
+            if small:
+                return [f"real time x{self.sim_ratio:.2f}"]
+            return [f"real time (simulated / real x{self.sim_ratio:.2f})"] + \
+                ([] if self.args.offscreen else ["no tick dropped lately"])
         lines = [f"slow motion x{self.sim_ratio:.2f}" if small else f"slow motion x{self.sim_ratio:.2f} (simulated / real)"]
         rate = self.dropped_rate()
         if rate > 0:

@@ -413,6 +413,7 @@ class GGUIRenderer:
         self._background = pack_rgba(background)
         self._queue = []  # canvas calls, made in end(): a splatted image must come first (GGUI draws in order)
         self._others = []
+        self._shown = None  # set again by hud() if the HUD panel is drawn this frame (h hides it)
 
     def circles(self, painter: Painter, n: int, radius_px: float) -> None:
         """GGUI's circles, or from :data:`SPLAT_FROM` particles on, the particles splatted into an
@@ -451,7 +452,6 @@ class GGUIRenderer:
         width = panel_width(self.size[0])
         small = self.size[0] < FOLD_BELOW[0] or self.size[1] < FOLD_BELOW[1]
         text = wrap(lines, width)
-        self._shown = None
         if text or widgets is not None:
             self.panel.size_to(width, panel_height(len(text), self._widget_rows), self.size)
             ui = PanelUI(None, width)

@@ -318,13 +318,14 @@ def test_the_panel_moves_collapses_and_takes_its_own_clicks(display, tmp_path):
         moved = release(win)
         moved = win.settle(5)
         assert float(moved["panel_x"]) == pytest.approx(x + 350, abs=1)  # where it was let go,
-        assert float(moved["panel_y"]) == pytest.approx(600 - h, abs=1)  # kept inside the window
+        h = float(moved["panel_h"])  # (its content may have changed by a line meanwhile)
+        assert float(moved["panel_y"]) == pytest.approx(min(y + 386, 600 - h), abs=1)  # kept inside the window
         assert float(moved["view_x0"]) != float(home["view_x0"])  # the cloth moved beside the panel
         assert press(win, 200, 150)["dragged"] != "-1", "where the panel was is the scene's again"
         release(win)
-        assert press(win, int(x + 350 + 100), int(600 - h / 2))["dragged"] == "-1"  # the moved panel's
+        assert press(win, int(x + 350 + 100), int(float(moved["panel_y"]) + h / 2))["dragged"] == "-1"  # the panel's
         release(win)
-        win.move(int(x + 350 + 10), int(600 - h + 9))  # the arrow at the left of its title bar
+        win.move(int(x + 350 + 10), int(float(moved["panel_y"]) + 9))  # the arrow at the left of its title bar
         win.click(1)
         assert win.settle(5)["collapsed"] == "1"
         win.click(1)
@@ -414,7 +415,7 @@ def test_the_all_frame_mode_shows_the_step_and_its_stability(display, tmp_path):
     """i: one tick of the whole frame. The HUD's stability line stays, with z for the frame's own
     step (the frame's wall time), and says UNSTABLE for RK4 at the default stiffness (z ~ 7 at
     60 frames/s, limit 2.83) before the divergence alert."""
-    win = Window(display, tmp_path, "springs")
+    win = Window(display, tmp_path, "springs", "--size", "800x600")  # the HUD's long lines
     renderer_or_skip(win, "ggui")
     try:
         fixed = win.settle(3)
