@@ -259,6 +259,10 @@ class Springs(Scene):
         if not compact:
             lines.append(f"damping {self.world.damping:.2f}: velocity kept per second")
         lines.append(f"z = w_max dt = {z:.2f}: {verdict} (limit {limit:.3g})")
+        if self.world.integrator == "implicit_euler":  # the solve's cost grows with the stiffness
+            solver = self.world.solver
+            lines.append(f"  CG: {solver.iterations} iterations, residual {solver.residual:.1e}"
+                         + ("" if solver.converged else " NOT CONVERGED"))
         if self.world.delta is None:
             lines.append(f"  all-frame mode: dt = the frame, {self.step() * 1e3:.1f} ms")
         elif z > limit and running:
@@ -283,7 +287,9 @@ class Springs(Scene):
         held = self.dragged >= 0
         anchor = self.mouse.anchors[0]
         xd = self.world.positions()[self.dragged] if held else (math.nan, math.nan)
+        solver = self.world.solver
         return {"integrator": self.world.integrator, "stiffness": self.stiffness, "damping": self.world.damping,
+                "cg_iterations": solver.iterations, "cg_residual": float(f"{solver.residual:.3g}"),
                 "z": round(self.z(), 6), "limit": round(self.stability_limit(), 6), "stable": int(self.stable()),
                 "dragged": self.dragged, "anchor_x": round(float(anchor[0]), 5), "anchor_y": round(float(anchor[1]), 5),
                 "dragged_x": round(float(xd[0]), 5), "dragged_y": round(float(xd[1]), 5)}
