@@ -27,8 +27,8 @@ from taichi_quantum.builders import TICK
 from .clip import Clip
 from .input import InputState, ScriptedInput
 from .pacing import EnergyMeter, FramePacer, Recent, age_text, finite
-from .panel import FOLD_BELOW, free_area
-from .render import COLOUR_KIND, Painter, View
+from .panel import FOLD_BELOW, View, free_area
+from .render import COLOUR_KIND, Painter
 
 _STARTED = time.perf_counter()  # start-to-first-frame is measured from the import of the scenes' app
 
@@ -214,7 +214,6 @@ class App:
         self.notice: str | None = None  # a passing message on screen (compiling, screenshot saved)
         self._notice_until = 0.0  # perf_counter time the notice goes (inf: until the next frame's work)
         self._compiled = {scene.world.integrator}  # integrators this process has run (compiled)
-        self.frame_dt = OFFSCREEN_FRAME_DT  # the clock time of the current frame (s)
         self.sim_dt = OFFSCREEN_FRAME_DT  # the simulated time the current frame advanced (s)
         self.sim_ratio = 1.0  # simulated seconds per clock second over the last second (HUD, stats)
         self.recent = Recent()
@@ -230,10 +229,6 @@ class App:
         self.rows = []
         self._stats_file = None
         self.clip = Clip(args.gif) if getattr(args, "gif", None) and args.offscreen else None  # --gif
-
-    @property
-    def energy(self) -> dict | None:
-        return self.meter.value
 
     # -- controls ----------------------------------------------------------------------------------
     def toggle_interpolation(self) -> None:
@@ -335,11 +330,6 @@ class App:
     def say(self, message: str, seconds: float = 4.0) -> None:
         """Show a notice (yellow, top right) for ``seconds`` (inf: until cleared)."""
         self.notice, self._notice_until = message, time.perf_counter() + seconds
-
-    def dropped_ticks(self) -> int:
-        """Ticks the world's cap dropped so far (its ``dropped_time`` in ticks)."""
-        delta = self.world.delta or self.delta
-        return round(self.world.dropped_time / delta) if delta else 0
 
     def dropped_rate(self) -> float:
         """Ticks dropped per second of the clock, over the last second."""
@@ -465,7 +455,6 @@ class App:
             frame_dt *= self.scene.time_scale()
             if self.world.delta is None:
                 frame_dt = min(frame_dt, MAX_FRAME_DT)
-            self.frame_dt = frame_dt
             sim_s, warm = 0.0, self.frame > 0
             path = self.frame_path(inp)
             self._clock += OFFSCREEN_FRAME_DT

@@ -1,4 +1,5 @@
-"""The panels' geometry in a GGUI window: ImGui's default metrics, :class:`PanelUI` (the rows a
+"""The window's layout: the :class:`View` (world rectangle <-> window coordinates, fitted beside the
+HUD) and the panels' geometry in a GGUI window: ImGui's default metrics, :class:`PanelUI` (the rows a
 panel draws: labels that fit its width, rarely used rows folded in small windows, each widget's
 hitbox), :class:`LogRange` (one range for a parameter's keys and its log-scale slider), :class:`PanelModel` (where the HUD panel is: at home, moved by a drag, collapsed by its
 arrow or a double click, as ImGui does it; GGUI cannot say, so it is tracked here) and
@@ -11,7 +12,11 @@ first size (:meth:`PanelModel.fractions`), or it comes out scaled by the resize.
 The bottom floor of ``scenes/`` with ``scenes.input``: it imports nothing of the project.
 """
 import math
+import os
+import re
 import textwrap
+
+import numpy as np
 
 # ImGui's default style with its default font (ProggyClean, 13 px), in pixels.
 CHAR_PX = 7  # every glyph advances 7 px
@@ -32,6 +37,7 @@ PANEL_MAX_PX = 350  # about 47 characters of text
 PANEL_MIN_PX = 190
 PANEL_SHARE = 0.42  # of the window's width, between the bounds above
 ALERT_MAX_PX = 420  # the alert / notice panel at the top right
+LONG_LABELS_FROM = 330  # narrower panels take every widget's short label
 #: Windows narrower or lower than this fold the HUD's rarely used rows (a checkbox unfolds them).
 FOLD_BELOW = (640, 480)
 
@@ -74,11 +80,12 @@ class PanelUI:
 
     def __init__(self, gui, width: float, folded: bool = False):
         self.gui, self.width, self.folded = gui, width, folded
+        self.short = width < LONG_LABELS_FROM  # one form for the whole panel, not a mix
         self.rows = []
         self.left_out = 0  # rare rows folded away
 
     def _label(self, kind: str, label: str, short: str | None) -> str:
-        if short is not None and text_px(label) > label_room(kind, self.width):
+        if short is not None and (self.short or text_px(label) > label_room(kind, self.width)):
             return short
         return label
 
@@ -277,6 +284,70 @@ class PanelModel:
         if any(_inside(px - x, py - y, box) for box in widget_boxes):
             return "widget"
         return "move"  # text and empty space: ImGui drags the window
+
+
+class View:
+    """The world rectangle shown in the window: centre (m) and height (m); the width follows the
+    window's aspect ratio so circles stay round."""
+
+    def __init__(self, center, height: float, size):
+        self.height = float(height)
+        self.width = self.height * size[0] / size[1]
+        self.origin = np.array([center[0] - self.width / 2, center[1] - self.height / 2])
+
+    @classmethod
+    def fit(cls, center, extent, size, free=None) -> "View":
+        """The view that shows the world rectangle at ``center`` (m) of ``extent`` (width, height, m)
+        as large as it fits in the ``free`` part of the window (x, y, w, h px from the bottom-left;
+        default all of it), centred there; the rest of the window shows more of the world around
+        it at the same scale (the part under the HUD panel, say)."""
+        w, h = size
+        fx, fy, fw, fh = free if free is not None else (0.0, 0.0, w, h)
+        scale = min(fw / extent[0], fh / extent[1])  # px per m
+        return cls((center[0] + (w / 2 - fx - fw / 2) / scale, center[1] + (h / 2 - fy - fh / 2) / scale),
+                   h / scale, size)
+
+    def to_world(self, pointer) -> np.ndarray:
+        return self.origin + np.array([pointer[0] * self.width, pointer[1] * self.height])
+
+    def to_screen(self, xy) -> np.ndarray:
+        return (np.asarray(xy, dtype=float) - self.origin) / np.array([self.width, self.height])
+
+    def contains(self, xy, margin: float = 0.0) -> np.ndarray:
+        """Whether each point (..., 2) lies in the view grown by ``margin`` view sizes (bounds in
+        world units, in the points' own precision: no copy of 100,000 points per frame)."""
+        xy = np.asarray(xy)
+        size = np.array([self.width, self.height])
+        low, high = (self.origin - margin * size).astype(xy.dtype), (self.origin + (1 + margin) * size).astype(xy.dtype)
+        return ((xy[..., 0] >= low[0]) & (xy[..., 0] <= high[0]) & (xy[..., 1] >= low[1]) & (xy[..., 1] <= high[1]))
+
+    def figures(self) -> dict:
+        """The view for the stats: origin and size (m)."""
+        return {"view_x0": round(float(self.origin[0]), 6), "view_y0": round(float(self.origin[1]), 6),
+                "view_w": round(self.width, 6), "view_h": round(self.height, 6)}
+
+
+#: ImGui keeps each panel's place and collapsed state in this file (in the working folder) and gives
+#: it back, by the panel's name, at the next start; these are the names of this module's panels.
+IMGUI_INI = "imgui.ini"
+_OUR_PANELS = re.compile(r"\[Window\]\[(.*##(hud|splash)\d+|(alert|notice)##.*)\]")
+
+
+def forget_panels(path: str = IMGUI_INI) -> None:
+    """Take this module's panels out of ImGui's settings file before a window opens: a HUD panel
+    collapsed or moved in the last run would open so again, where :class:`~scenes.panel.PanelModel`
+    starts from its home place, expanded. Other windows' settings stay."""
+    try:
+        with open(path) as fh:
+            text = fh.read()
+    except OSError:
+        return
+    sections = re.split(r"(?m)^(?=\[)", text)
+    kept = [sec for sec in sections if not _OUR_PANELS.fullmatch(sec.split("\n", 1)[0].strip())]
+    if len(kept) != len(sections):
+        with open(path + ".tmp", "w") as fh:
+            fh.write("".join(kept))
+        os.replace(path + ".tmp", path)
 
 
 def free_area(size, rect, aspect: float) -> tuple:

@@ -1,5 +1,4 @@
-"""What reaches the screen: the :class:`View` (world rectangle <-> window coordinates, fitted beside
-the HUD), the :class:`Painter` (one kernel that maps the world's render field to screen positions
+"""What reaches the screen: the :class:`Painter` (one kernel that maps the world's render field to screen positions
 and colours), the two renderers (:class:`GGUIRenderer`, Vulkan; :class:`FallbackRenderer`, ti.GUI
 without Vulkan), :func:`make_renderer` and the HUD text drawn on ti.GUI canvases.
 
@@ -7,8 +6,6 @@ Data flows one way: world render field -> :class:`Painter` -> renderer. Imports 
 (a renderer polls the window into an :class:`~scenes.input.InputState`), ``scenes.panel`` (the
 panels' geometry) and ``scenes.display`` (the keys GGUI drops).
 """
-import os
-import re
 import time
 
 import numpy as np
@@ -17,8 +14,8 @@ from taichi.ui.utils import get_field_info
 
 from .display import X11Keys
 from .input import BUTTONS, InputState, key_name
-from .panel import (ALERT_MAX_PX, FOLD_BELOW, MARGIN_PX, PAD_PX, PanelModel, PanelUI, hitboxes, panel_height,
-                    panel_width, text_px, wrap)
+from .panel import (ALERT_MAX_PX, FOLD_BELOW, MARGIN_PX, PAD_PX, PanelModel, PanelUI, forget_panels, hitboxes,
+                    panel_height, panel_width, text_px, wrap)
 
 #: Environment variable that picks the renderer like ``--renderer`` (the flag wins).
 RENDERER_ENV = "TQ_RENDERER"
@@ -31,47 +28,6 @@ SPLAT_FROM = 5000
 
 
 # -- the view and the painter --------------------------------------------------------------------
-class View:
-    """The world rectangle shown in the window: centre (m) and height (m); the width follows the
-    window's aspect ratio so circles stay round."""
-
-    def __init__(self, center, height: float, size):
-        self.height = float(height)
-        self.width = self.height * size[0] / size[1]
-        self.origin = np.array([center[0] - self.width / 2, center[1] - self.height / 2])
-
-    @classmethod
-    def fit(cls, center, extent, size, free=None) -> "View":
-        """The view that shows the world rectangle at ``center`` (m) of ``extent`` (width, height, m)
-        as large as it fits in the ``free`` part of the window (x, y, w, h px from the bottom-left;
-        default all of it), centred there; the rest of the window shows more of the world around
-        it at the same scale (the part under the HUD panel, say)."""
-        w, h = size
-        fx, fy, fw, fh = free if free is not None else (0.0, 0.0, w, h)
-        scale = min(fw / extent[0], fh / extent[1])  # px per m
-        return cls((center[0] + (w / 2 - fx - fw / 2) / scale, center[1] + (h / 2 - fy - fh / 2) / scale),
-                   h / scale, size)
-
-    def to_world(self, pointer) -> np.ndarray:
-        return self.origin + np.array([pointer[0] * self.width, pointer[1] * self.height])
-
-    def to_screen(self, xy) -> np.ndarray:
-        return (np.asarray(xy, dtype=float) - self.origin) / np.array([self.width, self.height])
-
-    def contains(self, xy, margin: float = 0.0) -> np.ndarray:
-        """Whether each point (..., 2) lies in the view grown by ``margin`` view sizes (bounds in
-        world units, in the points' own precision: no copy of 100,000 points per frame)."""
-        xy = np.asarray(xy)
-        size = np.array([self.width, self.height])
-        low, high = (self.origin - margin * size).astype(xy.dtype), (self.origin + (1 + margin) * size).astype(xy.dtype)
-        return ((xy[..., 0] >= low[0]) & (xy[..., 0] <= high[0]) & (xy[..., 1] >= low[1]) & (xy[..., 1] <= high[1]))
-
-    def figures(self) -> dict:
-        """The view for the stats: origin and size (m)."""
-        return {"view_x0": round(float(self.origin[0]), 6), "view_y0": round(float(self.origin[1]), 6),
-                "view_w": round(self.width, 6), "view_h": round(self.height, 6)}
-
-
 COLOUR_KIND, COLOUR_AGE, COLOUR_SPEED = 0, 1, 2
 
 
@@ -296,29 +252,6 @@ def _splash_text(gui, title: str, lines) -> None:
         x = max(0.01, 0.5 - 0.5 * GUI_CHAR_PX * len(line) / gui.res[0])
         gui.text(line, (x, y), font_size=15, color=0xF0F0F0)
         y -= GUI_ROW_PX / gui.res[1]
-
-
-#: ImGui keeps each panel's place and collapsed state in this file (in the working folder) and gives
-#: it back, by the panel's name, at the next start; these are the names of this module's panels.
-IMGUI_INI = "imgui.ini"
-_OUR_PANELS = re.compile(r"\[Window\]\[(.*##(hud|splash)\d+|(alert|notice)##.*)\]")
-
-
-def forget_panels(path: str = IMGUI_INI) -> None:
-    """Take this module's panels out of ImGui's settings file before a window opens: a HUD panel
-    collapsed or moved in the last run would open so again, where :class:`~scenes.panel.PanelModel`
-    starts from its home place, expanded. Other windows' settings stay."""
-    try:
-        with open(path) as fh:
-            text = fh.read()
-    except OSError:
-        return
-    sections = re.split(r"(?m)^(?=\[)", text)
-    kept = [sec for sec in sections if not _OUR_PANELS.fullmatch(sec.split("\n", 1)[0].strip())]
-    if len(kept) != len(sections):
-        with open(path + ".tmp", "w") as fh:
-            fh.write("".join(kept))
-        os.replace(path + ".tmp", path)
 
 
 class GGUIRenderer:

@@ -344,7 +344,7 @@ def test_the_view_leaves_the_panel_free(rect):
     the panel is (home, collapsed, moved, hidden)."""
     (cx, cy), (cw, ch) = Springs.content
     free = panel.free_area(SIZE, rect, cw / ch)
-    view = render.View.fit(Springs.content[0], Springs.content[1], SIZE, free)
+    view = panel.View.fit(Springs.content[0], Springs.content[1], SIZE, free)
     corners = view.to_screen([(cx - cw / 2, cy - ch / 2), (cx + cw / 2, cy + ch / 2)]) * SIZE  # px, bottom-left
     low, high = corners.min(axis=0), corners.max(axis=0)
     assert np.all(low >= -1e-6) and np.all(high <= np.array(SIZE) + 1e-6)
@@ -360,7 +360,7 @@ def test_imgui_settings_of_our_panels_are_forgotten(tmp_path):
     ini = tmp_path / "imgui.ini"
     ini.write_text("[Window][Debug##Default]\nPos=60,60\n\n[Window][Spring network##hud3]\nPos=355,172\n"
                    "Collapsed=1\n\n[Window][notice##950,6,411,51]\nPos=1,1\n\n[Window][Other]\nPos=2,2\n")
-    render.forget_panels(str(ini))
+    panel.forget_panels(str(ini))
     assert ini.read_text() == "[Window][Debug##Default]\nPos=60,60\n\n[Window][Other]\nPos=2,2\n"
 
 
