@@ -114,7 +114,8 @@ def test_killed_saves_leave_the_old_or_the_new_file_and_one_temporary_at_most(tm
         for folder in slots:
             folder.mkdir()
             world.save(folder / "snap.npz")  # the old file: seed 0
-    held = {folder: 0 for folder in slots}
+    held = {folder: 0 for folder in slots}  # the seed of the world under each target now
+    saved = {folder: [0] for folder in slots}  # every seed a child saved (or began to save) there
     outcomes = {"old": 0, "new": 0, "temporary complete": 0, "temporary partial": 0}
     seed = 1
     while seed <= KILLS:
@@ -128,6 +129,7 @@ def test_killed_saves_leave_the_old_or_the_new_file_and_one_temporary_at_most(tm
                 child.wait()
                 child.stdout.close()
         for folder, s, child in children:
+            saved[folder].append(s)
             assert child.returncode == -signal.SIGKILL
             now = which_snapshot(folder / "snap.npz", (held[folder], s))
             assert now is not None, "the snapshot under the target name does not load"
@@ -136,8 +138,9 @@ def test_killed_saves_leave_the_old_or_the_new_file_and_one_temporary_at_most(tm
             temps = hidden(folder)
             assert temps in ([], [".snap.npz.partial"]), temps  # never a pile of temporaries
             if temps:
-                # killed after the write: the temporary loads and is complete; otherwise it must not load
-                partial = which_snapshot(folder / temps[0], (s,)) is None
+                # killed after the write: the temporary loads and is complete; otherwise it must not load.
+                # It may be an earlier child's, when this one was killed before its save replaced it.
+                partial = which_snapshot(folder / temps[0], saved[folder]) is None
                 outcomes["temporary partial" if partial else "temporary complete"] += 1
         seed += len(batch)
     print(f"{KILLS} killed saves: {outcomes}")
