@@ -355,7 +355,7 @@ class App:
         if rate > 0:
             tick, cap = self.pacer.tick_s, self.world.max_ticks_per_frame
             budget = not self.args.offscreen and cap < self.cap and tick
-            why = f"budget: {cap} ticks of {tick * 1e3:.0f} ms a frame" if budget else f"cap {cap}/frame"
+            why = f"budget: {cap} ticks a frame" if budget else f"cap {cap}/frame"  # (one row of the panel)
             lines.append(f"{rate:,.0f} ticks/s dropped" + ("" if small else f" ({why})"))
             if budget and tick > self.pacer.budget_s:  # one tick is more than a frame may take
                 lines.append(f"a tick takes {tick:.1f} s: input is read once a tick" if not small else

@@ -106,12 +106,12 @@ class Recent:
 class EnergyMeter:
     """The HUD's energy (``value``: kinetic, potential, total in J, or None), measured with the
     world's ``energy()`` when due: off screen on each written frame; in a window every frame while
-    a measurement costs under :data:`CHEAP_S`, else at most a tenth of the wall time, and not at all
-    when one measurement would take a large part of a frame. ``at``: the simulated time
+    a measurement costs under :data:`CHEAP_S`, else at most a tenth of the wall time, and only every
+    :data:`RETRY_S` when one measurement would take more than half a frame's budget. ``at``: the simulated time
     (``tick_time``) of the state measured; ``wall``: the clock time it was taken."""
 
     CHEAP_S = 0.002
-    MOST_S = 0.25 * FRAME_BUDGET_S  # a measurement beyond this would stall a frame: measured rarely
+    MOST_S = 0.5 * FRAME_BUDGET_S  # a measurement beyond this would stall a frame: measured rarely
     RETRY_S = 10.0  # how often a costly measurement is still taken (its cost may have been a fluke)
     every_frame = False  # set by the app when the scene wants the energy's growth frame by frame
 

@@ -318,8 +318,10 @@ def test_the_panel_moves_collapses_and_takes_its_own_clicks(display, tmp_path):
         moved = release(win)
         moved = win.settle(5)
         assert float(moved["panel_x"]) == pytest.approx(x + 350, abs=1)  # where it was let go,
-        h = float(moved["panel_h"])  # (its content may have changed by a line meanwhile)
-        assert float(moved["panel_y"]) == pytest.approx(min(y + 386, 600 - h), abs=1)  # kept inside the window
+        h = float(moved["panel_h"])
+        heights = {float(r["panel_h"]) for r in win.rows()}  # (kept inside at the height it had when let go)
+        assert any(abs(float(moved["panel_y"]) - min(y + 386, 600 - hh)) <= 1 for hh in heights)
+        assert float(moved["panel_y"]) + h <= 601  # inside the window
         assert float(moved["view_x0"]) != float(home["view_x0"])  # the cloth moved beside the panel
         assert press(win, 200, 150)["dragged"] != "-1", "where the panel was is the scene's again"
         release(win)

@@ -135,7 +135,7 @@ def test_the_pacer_fits_the_ticks_into_the_frame_budget():
 
 
 def test_a_costly_energy_is_measured_rarely_not_never():
-    """The world's energy() in a window: every frame while cheap; a measurement over a quarter of
+    """The world's energy() in a window: every frame while cheap; a measurement over half of
     the frame budget makes it rare (every RETRY_S), and a cheap one again makes it frequent."""
     class World:
         tick_time, cost = 0.0, 0.0
@@ -147,7 +147,7 @@ def test_a_costly_energy_is_measured_rarely_not_never():
     world, meter = World(), pacing.EnergyMeter()
     assert meter.update(world, False, offscreen=False)  # the first (it compiles: its cost is left out)
     assert meter.update(world, False, offscreen=False)  # cheap: every frame
-    world.cost = 0.03
+    world.cost = 0.05
     for _ in range(4):
         meter.wall = -math.inf  # long ago
         meter.update(world, False, offscreen=False)
