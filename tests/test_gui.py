@@ -495,7 +495,7 @@ def test_an_overloaded_scene_keeps_reading_input(display, tmp_path):
     assert float(last["fps"]) == pytest.approx(drawn / span, rel=0.35)
     walls = sorted(float(r["wall_ms"]) for r in rows)
     assert walls[len(walls) // 2] / 1e3 <= max(FRAME_BUDGET_S, tick) + 0.15, "frames longer than a tick needs"
-    assert gone is not None and gone < max(0.5, 2 * walls[-1] / 1e3)
+    assert gone is not None and gone < 0.5 + walls[-1] / 1e3  # esc is read at the next frame, at most one frame late
 
 
 @pytest.mark.skipif(not shutil.which("import"), reason="needs ImageMagick's import (apt-get install imagemagick)")
