@@ -7,6 +7,7 @@ The top floor of the shared scene code: it imports ``scenes.app``, ``scenes.rend
 ``scenes.input``; nothing below imports it.
 """
 import argparse
+import atexit
 import json
 import math
 import os
@@ -192,6 +193,17 @@ def run(scene_cls, argv=None, init: bool = True, retry_window: bool = False) -> 
             ti.reset()
 
 
+def exit_now(status: int) -> None:
+    """End a command: Python's exit handlers run and the streams are flushed, then ``os._exit``.
+    Everything of the scene is closed by then (``run``: the window, the log, the runtime with its
+    kernel cache); the interpreter's own teardown of Taichi's, LLVM's and Vulkan's objects took
+    another 0.45 s after the window had gone on esc (springs: 0.65 s to exit, 0.21 s this way)."""
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
+
+
 def main(scene_cls) -> None:
     """Entry point of ``python -m scenes.NAME``."""
-    sys.exit(run(scene_cls, sys.argv[1:], retry_window=True))
+    exit_now(run(scene_cls, sys.argv[1:], retry_window=True))

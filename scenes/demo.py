@@ -9,7 +9,6 @@ renderer needs neither. Other flags go to the scene(s) (``make demo ARGS="--part
     python -m scenes.demo [--offscreen] [--out DIR] [--frames N] [scene flags ...]
 """
 import os
-import sys
 
 from taichi_quantum.cli import OneLineParser  # bad flags: one line and exit status 2
 
@@ -53,4 +52,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    cli.exit_now(main())
