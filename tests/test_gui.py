@@ -444,8 +444,8 @@ def window_gone(win) -> bool:
 
 def esc_times(win) -> tuple:
     """Press esc; (seconds until the window is gone, until the process ended)."""
+    win.key("Escape")  # (xdotool's own start-up is not counted: the key is in once it returns)
     start = time.perf_counter()
-    win.key("Escape")
     gone = None
     while win.proc.poll() is None and time.perf_counter() - start < 20:
         if gone is None and window_gone(win):
