@@ -4,8 +4,14 @@
     tq.init(arch="cpu", precision="f64")
     world = tq.World(capacity=1000, dim=2, integrator="rk4")
 
-Importing this package never initialises Taichi; call :func:`init` first.
+Importing this package never initialises Taichi; call :func:`init` first. It prints nothing: Taichi's
+version banner, which it prints to stdout on import, is off unless ENABLE_TAICHI_HEADER_PRINT is set
+(so that a tool's stdout holds only its results, e.g. ``python -m taichi_quantum.fingerprint``).
 """
+import os
+
+os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
+
 from .errors import ConvergenceWarning, SimulationDiverged, SolverNotConverged
 from .forces import GENERATORS, Drag, FixedMagnetism, FixedSpring, ForceGenerator, Magnetism, Spring
 from .integrators import INTEGRATORS, STABILITY_LIMIT, ImplicitSolver, amplification

@@ -7,11 +7,16 @@ in 3-D (the same world with a third coordinate), run for ``TICKS`` ticks of ``DT
 The hash is the first 16 hex digits of the SHA-256 of the final positions and velocities, in the
 float64 copies the public API returns (exact: every f32 value is a float64 value).
 
-Prints one line per case, ``NAME PRECISION HASH16``, where NAME is ``<integrator>-<dim>d``.
+Prints one line per case, ``NAME PRECISION HASH16``, where NAME is ``<integrator>-<dim>d``, and
+nothing else on stdout (Taichi's start-up line goes to stderr), so that its output compares with
+``docs/fingerprint.txt`` as it stands: ``python -m taichi_quantum.fingerprint | diff - docs/fingerprint.txt``.
+The bits are exact math's (``tq.init``'s default), the same on every CPU and backend that rounds
+correctly (docs/theory.md#floating-point-determinism); ``tests/test_fingerprint.py`` checks them on
+the CPU and, in the Vulkan subset, on Vulkan.
 """
 from __future__ import annotations
 
-import argparse
+import contextlib
 import hashlib
 import sys
 
@@ -23,7 +28,11 @@ from .integrators import INTEGRATORS
 from .runtime import ARCHS, PRECISIONS, init
 
 PARTICLES = 24
-TICKS = 200
+#: Ticks per case. On the CPU the command's time is its compiles (measured warm: 26 s of CPU time for
+#: one precision at 200 ticks and at 20); on software Vulkan it is the launches (133 s at 200 ticks,
+#: 28 s at 20), so the test suite runs few ticks. 40 ticks run every generator through every
+#: integrator's stages, implicit_euler's CG included.
+TICKS = 40
 DT = 1 / 240
 DIMS = (2, 3)
 
@@ -54,7 +63,8 @@ def main(argv=None) -> int:
                         help="f32 or f64; repeat for both (default: both)")
     args = parser.parse_args(argv)
     for precision in args.precision or PRECISIONS:
-        init(arch=args.arch, precision=precision)
+        with contextlib.redirect_stdout(sys.stderr):  # Taichi prints "[Taichi] Starting on arch=..."
+            init(arch=args.arch, precision=precision)
         for row in fingerprint(precision):
             print(" ".join(row), flush=True)
     return 0

@@ -90,14 +90,15 @@ def _world_without_magnetism(integrator: str, dim: int) -> tq.World:
 
 @pytest.mark.parametrize("precision,dim", [("f64", 2), ("f32", 3)])
 def test_same_bits_as_before_the_change(exact_math, precision, dim):
-    """Every integrator on the every-generator world less Magnetism gives the bits recorded at
-    e201542 (fields, one compile per world), with exact floating-point math. (Magnetism's all-pairs
-    sum became lane-wise in issue 21: a new fixed order, new bits, checked by the fingerprint test.)"""
+    """Every explicit integrator on the every-generator world less Magnetism gives the bits recorded
+    at e201542 (fields, one compile per world), with exact floating-point math. Issue 21 changed two
+    orders, checked by the fingerprint test instead: Magnetism's all-pairs sum (lane-wise) and
+    implicit_euler's explicit forces (summed before m g is added, as the stages sum them)."""
     before = {tuple(line.split()[:2]): line.split()[2] for line in BEFORE.read_text().splitlines()
               if line and not line.startswith("#")}
     tq.init(arch="cpu", precision=precision, fast_math=False)
     changed = []
-    for name in tq.INTEGRATORS:
+    for name in (name for name in tq.INTEGRATORS if name != "implicit_euler"):
         with _world_without_magnetism(name, dim) as world:
             world.run(200, 1 / 240)
             if before[(f"{name}-{dim}d", precision)] != fingerprint.case_hash(world):

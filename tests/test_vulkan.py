@@ -13,9 +13,11 @@ import pytest
 import taichi as ti
 
 import taichi_quantum as tq
+from taichi_quantum import fingerprint
 from taichi_quantum.reference import Reference
 
 from helpers import EXPLICIT, random_world
+from test_fingerprint import mismatches
 
 pytestmark = pytest.mark.vulkan
 
@@ -168,3 +170,11 @@ def test_snapshot_continues_bitwise(vulkan, make_world, rng, tmp_path):
         assert copy.velocities().tobytes() == world.velocities().tobytes()
     finally:
         copy.close()
+
+
+def test_fingerprint_gives_the_cpu_bits(vulkan):
+    """Every integrator, 2-D and 3-D, in this precision, exact math: Vulkan gives the bits of
+    docs/fingerprint.txt, which tests/test_fingerprint.py checks against the CPU. A mismatch names
+    the cases (docs/theory.md#floating-point-determinism)."""
+    bad = mismatches(fingerprint.fingerprint(vulkan), (vulkan,))
+    assert not bad, "Vulkan bits differ from docs/fingerprint.txt (the CPU's) for:\n" + "\n".join(bad)

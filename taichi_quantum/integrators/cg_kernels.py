@@ -143,15 +143,18 @@ class CGKernels:
             c.cg_vec[DV_ROW, i] = ti.Vector.zero(self.real, self.dim)
         # F0 in its own loop (into p, overwritten below): one loop reading every generator's arrays
         # and the solver's would bind more than 32 storage buffers, the most a shader gets on Mesa's
-        # software Vulkan (lavapipe: more are silently wrong, then a crash). The same arithmetic.
+        # software Vulkan (lavapipe: more are silently wrong, then a crash). The generators' forces
+        # are summed from zero, then added to m g, as the stages' accel sums them: summed onto m g,
+        # lavapipe rounded the sum otherwise for one particle of the f64 3-D fingerprint world (an
+        # ulp at tick 64; Taichi's SPIR-V has no NoContraction, so a driver may rewrite it).
         ti.loop_config(serialize=self.serial)
         for i in range(n):
             force = ti.Vector.zero(self.real, self.dim)
             if d.inv_mass[i] > 0:
-                m = 1.0 / d.inv_mass[i]
-                force = m * d.gravity[0]
+                f = ti.Vector.zero(self.real, self.dim)
                 for gen in ti.static(self.generators):
-                    force += gen.force(d, i, d.x[0, i], d.v[0, i], 0)
+                    f += gen.force(d, i, d.x[0, i], d.v[0, i], 0)
+                force = (1.0 / d.inv_mass[i]) * d.gravity[0] + f
             c.cg_p[i] = force
         ti.loop_config(serialize=self.serial)
         for i in range(n):
