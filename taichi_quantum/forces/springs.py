@@ -208,7 +208,14 @@ class Spring(SpringLaw):
         p = ti.static(self.view(d))
         f = ti.Vector.zero(self._real, self._dim)
         for e in range(p.offsets[i], p.offsets[i + 1]):
-            f += p.jac[p.spring_of[e]] @ (dx[i] - dx[p.other[e]])
+            jac = p.jac[p.spring_of[e]]
+            u = dx[i] - dx[p.other[e]]
+            # one left-to-right chain per component, f[r] + J[r,0] u[0] + J[r,1] u[1] + ...: the
+            # order software Vulkan (lavapipe) computes ``f += jac @ u`` in, whatever the source
+            # says (docs/theory.md#floating-point-determinism), so written out the CPU computes it too
+            for r in ti.static(range(self._dim)):
+                for c in ti.static(range(self._dim)):
+                    f[r] += jac[r, c] * u[c]
         return f
 
     @ti.func
