@@ -218,6 +218,23 @@ class Spring(SpringLaw):
                     f[r] += jac[r, c] * u[c]
         return f
 
+    def coupling(self) -> tuple[np.ndarray, np.ndarray]:
+        """The particles' CSR of this Jacobian's off-diagonal blocks, on the host: ``offsets``
+        (capacity + 1) and ``other`` (the far end of each entry), the order ``add_coupling_blocks``
+        walks (for the multigrid hierarchy, ``integrators.amg``)."""
+        return self._csr["offsets"], self._csr["other"]
+
+    @ti.func
+    def add_coupling_blocks(self, d: ti.template(), i, scale, m: ti.template(), slots, row_start):
+        """Add ``scale J_e`` to the assembled row of particle ``i`` for each of its springs ``e``, at
+        block ``row_start + m.mg_int[slots + e]``: the off-diagonal blocks of ``M - h^2 K`` (zero
+        towards a fixed particle, whose velocity never changes)."""
+        p = ti.static(self.view(d))
+        for e in range(p.offsets[i], p.offsets[i + 1]):
+            if d.inv_mass[p.other[e]] > 0:
+                k = row_start + m.mg_int[slots + e]
+                m.mg_blk[k] += scale * p.jac[p.spring_of[e]]
+
     @ti.func
     def jacobian_diagonal(self, d: ti.template(), i, s):
         """dF_i/dx_i: the (dim, dim) diagonal block of the clamped Jacobian (for preconditioners)."""

@@ -50,10 +50,18 @@ import warnings
 
 from .. import _checks
 from ..errors import ConvergenceWarning, SolverNotConverged
+from ..runtime import RUNTIME
+from .amg import Hierarchy
+from .amg_kernels import amg_arrays, amg_pack_type
 from .cg_kernels import (CONV, DONE, FAIL_ITERS, FAIL_RES, FAIL_TICK, FAILS, ITERS, RESID, STOP, STOP_NON_FINITE,
                          STOP_RAISE, TICKS_DONE, cg_kernels, scratch_arrays, scratch_pack_type)
 
 ON_FAILURE = ("warn", "raise")
+PRECONDITIONERS = ("multigrid", "jacobi")
+#: On the CPU, a world of at most this many particles solves in one serial launch per batch (the
+#: multigrid V-cycle runs there): a parallel iteration costs a kernel launch, about 1 ms of Python
+#: and runtime overhead per launch, more than the whole iteration's arithmetic at these sizes.
+CG_SERIAL_MAX = 65536
 
 
 class ImplicitSolver:
@@ -67,10 +75,13 @@ class ImplicitSolver:
     updated CG residual), ``converged``; ``failures`` counts the ticks that did not converge.
     """
 
-    def __init__(self, tolerance: float = 1e-6, max_iterations: int = 500, on_failure: str = "warn"):
+    def __init__(self, tolerance: float = 1e-6, max_iterations: int = 500, on_failure: str = "warn",
+                 preconditioner: str = "multigrid"):
         self.tolerance = tolerance
         self.max_iterations = max_iterations
         self.on_failure = on_failure
+        self.preconditioner = preconditioner
+        self._hierarchy = None  # (stages, particle count, preconditioner, Hierarchy or None, its pack)
         self.iterations = 0  #: CG iterations of the last implicit tick
         self.residual = 0.0  #: relative residual reached by the last implicit tick
         self.converged = True  #: whether the last implicit tick reached the tolerance
@@ -107,10 +118,30 @@ class ImplicitSolver:
             raise ValueError(f"on_failure must be one of {ON_FAILURE}, got {value!r}")
         self._on_failure = value
 
+    @property
+    def preconditioner(self) -> str:
+        """``"multigrid"`` (the default): an aggregation multigrid V-cycle (``integrators.amg``),
+        whose iterations barely grow with stiffness or size, where the world has springs and solves
+        serially (the CPU, up to ``CG_SERIAL_MAX`` particles); block Jacobi elsewhere.
+        ``"jacobi"``: each particle's own block everywhere."""
+        return self._preconditioner
+
+    @preconditioner.setter
+    def preconditioner(self, value: str) -> None:
+        if value not in PRECONDITIONERS:
+            raise ValueError(f"preconditioner must be one of {PRECONDITIONERS}, got {value!r}")
+        self._preconditioner = value
+
+    @property
+    def levels(self) -> tuple[int, ...]:
+        """Node counts of the multigrid levels the last solve used, finest first (() for block Jacobi)."""
+        h = self._hierarchy
+        return tuple(h[3].sizes) if h is not None and h[3] is not None else ()
+
     # -- snapshots ---------------------------------------------------------------------------------
     #: The settings, then the last-tick statistics (restored too, so a restored world reads the
     #: same numbers before its next tick).
-    SETTINGS = ("tolerance", "max_iterations", "on_failure")
+    SETTINGS = ("tolerance", "max_iterations", "on_failure", "preconditioner")
     STATISTICS = ("iterations", "residual", "converged", "failures")
 
     def checkpoint(self) -> dict:
@@ -140,6 +171,7 @@ class ImplicitSolver:
     def destroy(self) -> None:
         """Drop the scratch arrays (``World.close`` calls this)."""
         self._arrays = None
+        self._hierarchy = None
 
     def _allocate(self, state) -> None:
         arrays = scratch_arrays(state.capacity, state.dim, state.real)
@@ -157,27 +189,46 @@ class ImplicitSolver:
         caller to raise (the ticks before it stay applied)."""
         if self._arrays is None:
             self._allocate(stages.state)
-        kern = cg_kernels(stages.code)
+        serial = stages.serial or (RUNTIME.arch == "cpu" and stages.state.capacity <= CG_SERIAL_MAX)
+        kern = cg_kernels(stages.code, serial)
         d, c, n, h = stages.data, self._arrays, ctx.n, ctx.dt
+        m = self._multigrid(stages, n, kern.mg is not None)
         raising = int(self._on_failure == "raise")
         kern.start_batch(c)
-        if stages.serial:
-            kern.run_serial(d, c, n, h, h * h, ctx.damp, ticks, self._tolerance, self._max_iterations, raising)
+        if serial:
+            kern.run_serial(d, c, m, n, h, h * h, ctx.damp, ticks, self._tolerance, self._max_iterations, raising)
             stats = self._stats.to_numpy()
         else:
-            stats = self._parallel_batch(kern, d, c, ctx, ticks, raising)
+            stats = self._parallel_batch(kern, d, c, m, ctx, ticks, raising)
         return self._report(stats, ctx.tick)
 
-    def _parallel_batch(self, kern, d, c, ctx, ticks: int, raising: int):
+    def _multigrid(self, stages, n: int, available: bool):
+        """The V-cycle's pack for this world's topology (built when the stages, the particle count or
+        the choice change; a placeholder that turns it off where it does not apply)."""
+        want = available and self._preconditioner == "multigrid"
+        cached = self._hierarchy
+        if cached is not None and cached[0] is stages and cached[1] == n and cached[2] == want:
+            return cached[4]
+        hierarchy = None
+        if want:
+            coupled = [g.coupling() for g in stages.generators if hasattr(g, "coupling")]
+            hierarchy = Hierarchy(n, coupled)
+            hierarchy = hierarchy if hierarchy.usable else None
+        state = stages.state
+        pack = amg_pack_type(state.dim, state.real)(**amg_arrays(hierarchy, state.dim, state.real))
+        self._hierarchy = (stages, n, want, hierarchy, pack)
+        return pack
+
+    def _parallel_batch(self, kern, d, c, m, ctx, ticks: int, raising: int):
         """One launch per stage; the convergence flag is read back after a chunk of iterations (the
         last tick's count, doubling while more are due; iterations past convergence are no-ops)."""
         n, h, tol, cap = ctx.n, ctx.dt, self._tolerance, self._max_iterations
         for tick in range(ticks):
-            kern.setup_kernel(d, c, n, h, tol)
+            kern.setup_kernel(d, c, m, n, h, tol)
             stats, launched, chunk = self._stats.to_numpy(), 0, max(1, self.iterations)
             while not stats[DONE] and launched < cap:
                 for _ in range(min(chunk, cap - launched)):
-                    kern.iterate_kernel(d, c, n, h * h, tol, cap)
+                    kern.iterate_kernel(d, c, m, n, h * h, tol, cap)
                 launched += min(chunk, cap - launched)
                 chunk *= 2
                 stats = self._stats.to_numpy()

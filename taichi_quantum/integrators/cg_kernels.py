@@ -19,6 +19,8 @@ import functools
 
 import taichi as ti
 
+from .amg_kernels import Multigrid, amg_pack_type
+
 #: Particles per block of the deterministic dot-product reduction.
 BLOCK = 64
 
@@ -70,13 +72,15 @@ def scratch_arrays(capacity: int, dim: int, real) -> dict:
 _CG_KERNELS: dict = {}
 
 
-def cg_kernels(code) -> "CGKernels":
-    """The CG kernels of the structure of ``code`` (a ``StageCode``), built once per structure."""
-    kernels = _CG_KERNELS.get(code.key)
+def cg_kernels(code, serial: bool) -> "CGKernels":
+    """The CG kernels of the structure of ``code`` (a ``StageCode``), serial or parallel, built once
+    per structure and kind."""
+    key = (code.key, serial)
+    kernels = _CG_KERNELS.get(key)
     if kernels is None:
-        if any(k[0] != code.key[0] for k in _CG_KERNELS):
+        if any(k[0][0] != code.key[0] for k in _CG_KERNELS):
             _CG_KERNELS.clear()  # compiled for an earlier tq.init: Taichi has dropped them
-        kernels = _CG_KERNELS[code.key] = CGKernels(code)
+        kernels = _CG_KERNELS[key] = CGKernels(code, serial)
     return kernels
 
 
@@ -84,12 +88,17 @@ def cg_kernels(code) -> "CGKernels":
 class CGKernels:
     """The implicit tick's kernels for one structure (see the module docstring)."""
 
-    def __init__(self, code):
-        self.real, self.dim, self.serial = code.real, code.dim, code.serial
+    def __init__(self, code, serial: bool):
+        self.real, self.dim, self.serial = code.real, code.dim, serial
         self.generators = code.generators
         self.implicit = tuple(g for g in code.generators if hasattr(g, "jacobian_apply"))
         self.non_finite = code.non_finite
-        self._build(code.pack_type, scratch_pack_type(code.dim, code.real))
+        #: the multigrid V-cycle (serial kernels of a structure with coupled springs only; off at run
+        #: time while the solver's hierarchy has fewer than 2 levels: block Jacobi then)
+        coupled = any(hasattr(g, "add_coupling_blocks") for g in self.implicit)
+        self.mg = Multigrid(code, self.implicit) if serial and coupled else None
+        self.has_mg = self.mg is not None
+        self._build(code.pack_type, scratch_pack_type(code.dim, code.real), amg_pack_type(code.dim, code.real))
 
     # -- the pieces of a tick ------------------------------------------------------------------------
     @ti.func
@@ -132,7 +141,7 @@ class CGKernels:
         return c.cg_stats[DONE] == 0
 
     @ti.func
-    def setup(self, d: ti.template(), c: ti.template(), n, h):
+    def setup(self, d: ti.template(), c: ti.template(), mgp: ti.template(), n, h):
         """The spring Jacobians at x (once per tick), b = h (F0 + h K v0) (zero on fixed particles),
         dv = 0, r = b, z = p = P^-1 r, rz = r.z, rr = bb = b.b."""
         for gen in ti.static(self.implicit):
@@ -174,6 +183,14 @@ class CGKernels:
             c.cg_p[i] = zi
             c.cg_w[0, i] = b.dot(zi)
             c.cg_w[1, i] = b.dot(b)
+        if ti.static(self.has_mg):
+            if self.mg.on(mgp):
+                self.mg.assemble(d, mgp, n, h)
+                self.mg.vcycle(d, mgp, c.cg_vec, R_ROW, Z_ROW, n)
+                for i in range(n):
+                    zi = c.cg_vec[Z_ROW, i]
+                    c.cg_p[i] = zi
+                    c.cg_w[0, i] = c.cg_vec[R_ROW, i].dot(zi)
         self.block_sums(c, n, self.always)
         for _ in range(1):
             c.cg_part[2, RZ] = self.total(c, n, 0)
@@ -181,7 +198,7 @@ class CGKernels:
             c.cg_part[2, RR] = c.cg_part[2, BB]
 
     @ti.func
-    def iterate(self, d: ti.template(), c: ti.template(), n, h2, live: ti.template()):
+    def iterate(self, d: ti.template(), c: ti.template(), mgp: ti.template(), n, h2, live: ti.template()):
         """One preconditioned CG iteration (each loop skipped where ``live(c)`` is false)."""
         ti.loop_config(serialize=self.serial)
         for i in range(n):
@@ -209,6 +226,11 @@ class CGKernels:
                 c.cg_vec[Z_ROW, i] = zi
                 c.cg_w[0, i] = ri.dot(zi)
                 c.cg_w[1, i] = ri.dot(ri)
+        if ti.static(self.has_mg):
+            if self.mg.on(mgp):
+                self.mg.vcycle(d, mgp, c.cg_vec, R_ROW, Z_ROW, n)
+                for i in range(n):
+                    c.cg_w[0, i] = c.cg_vec[R_ROW, i].dot(c.cg_vec[Z_ROW, i])
         self.block_sums(c, n, live)
         for _ in range(1):
             if live(c):
@@ -282,7 +304,7 @@ class CGKernels:
         return stop
 
     # -- kernels -------------------------------------------------------------------------------------
-    def _build(self, Pack, Scratch) -> None:
+    def _build(self, Pack, Scratch, Amg) -> None:
         # closures, so that the annotations are this structure's pack types
         cg = self
 
@@ -292,28 +314,28 @@ class CGKernels:
                 c.cg_stats[k] = 0.0
 
         @ti.kernel
-        def run_serial(d: Pack, c: Scratch, n: ti.i32, h: float, h2: float, damp: float, ticks: ti.i32,
+        def run_serial(d: Pack, c: Scratch, mgp: Amg, n: ti.i32, h: float, h2: float, damp: float, ticks: ti.i32,
                        tol: float, max_iterations: ti.i32, raise_on_failure: ti.i32):
             ti.loop_config(serialize=True)
             for tick in range(ticks):
                 if c.cg_stats[STOP] == STOP_NONE:
-                    cg.setup(d, c, n, h)
+                    cg.setup(d, c, mgp, n, h)
                     cg.begin(c, n, tol)
                     while c.cg_stats[DONE] == 0:
-                        cg.iterate(d, c, n, h2, cg.always)
+                        cg.iterate(d, c, mgp, n, h2, cg.always)
                         cg.after_iteration(c, tol, max_iterations)
                     if cg.end(d, c, n, h, damp, tol, raise_on_failure, tick) == STOP_NONE:
                         cg.apply(d, c, n, h, damp, cg.always)
                         c.cg_stats[TICKS_DONE] += 1.0
 
         @ti.kernel
-        def setup(d: Pack, c: Scratch, n: ti.i32, h: float, tol: float):
-            cg.setup(d, c, n, h)
+        def setup(d: Pack, c: Scratch, mgp: Amg, n: ti.i32, h: float, tol: float):
+            cg.setup(d, c, mgp, n, h)
             cg.begin(c, n, tol)
 
         @ti.kernel
-        def iterate(d: Pack, c: Scratch, n: ti.i32, h2: float, tol: float, max_iterations: ti.i32):
-            cg.iterate(d, c, n, h2, cg.not_done)
+        def iterate(d: Pack, c: Scratch, mgp: Amg, n: ti.i32, h2: float, tol: float, max_iterations: ti.i32):
+            cg.iterate(d, c, mgp, n, h2, cg.not_done)
             cg.after_iteration(c, tol, max_iterations)
 
         @ti.kernel

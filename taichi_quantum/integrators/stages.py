@@ -67,6 +67,7 @@ class Stages:
         serial = RUNTIME.arch == "cpu" and work <= SERIAL_WORK
         self.code = stage_code(state, generators, serial)
         self.state = state
+        self.generators = generators  # the world's own (the implicit solver reads their topology)
         members = state.members()
         for j, gen in enumerate(generators):
             members.update(gen.pack_members(f"g{j}"))
