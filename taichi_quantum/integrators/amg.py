@@ -6,14 +6,16 @@ each particle's own block as preconditioner (block Jacobi) the iterations grow w
 stiff network's smooth motions are the slowest to converge. A multigrid V-cycle as the
 preconditioner removes them on coarser grids, so the iterations barely depend on either (docs/theory.md#the-multigrid-preconditioner).
 
-The hierarchy is **plain (unsmoothed) aggregation**: the particles are grouped into aggregates of
-neighbours, each aggregate is one node of the next level, and the prolongation copies a coarse
-node's value to every member (piecewise constant: exactly the rigid translations). The coarse
-matrices are the Galerkin products ``A_{l+1} = P^T A_l P``, which for this prolongation are plain
-block sums: entry ``(I, J)`` of level ``l + 1`` is the sum of the level-``l`` blocks ``(a, b)`` with
-``a`` in ``I`` and ``b`` in ``J``. Everything here depends only on the topology (the particle count
-and which particles the springs couple), never on positions, stiffness or masses, so a world builds
-it once and every tick only refills the numbers (``amg_kernels``):
+The hierarchy is **smoothed aggregation** (Vanek, Mandel and Brezina, 1996): the particles are
+grouped into aggregates of neighbours, each aggregate is one node of the next level, and the
+tentative prolongation ``T`` copies a coarse node's value to every member (piecewise constant:
+exactly the rigid translations, the motions a stiff network resists least). One damped Jacobi step
+smooths it, ``P = (I - w D^-1 A) T`` with ``w = 2/3`` (``D^-1 A`` of a spring network has its
+spectral radius below 2, so this is the usual ``4 / (3 rho)``), and the coarse matrices are the
+Galerkin products ``A_{l+1} = P^T A_l P``. The patterns of ``P``, ``A P`` and ``P^T A P`` depend
+only on the topology (the particle count and which particles the springs couple), never on
+positions, stiffness or masses, so a world builds them once and every tick only refills the
+numbers (``amg_kernels``):
 
 * level 0's pattern is the particles' coupling graph, each row its diagonal block first and then
   its neighbours in increasing order; ``slots`` maps each entry of a coupled generator's CSR
@@ -21,7 +23,8 @@ it once and every tick only refills the numbers (``amg_kernels``):
 * the aggregation is the usual greedy one over that graph, in index order (a node whose neighbours
   are all free starts an aggregate with them; a node left over joins its first aggregated
   neighbour; anything still left is its own aggregate), so it is a pure function of the topology;
-* each coarse entry lists its fine entries in increasing order: the sums have a fixed order.
+* each block of ``P``, ``A P`` and each coarse level lists what it sums, in increasing order: the
+  sums have a fixed order.
 
 Levels are added until one has at most ``COARSE_NODES`` nodes; that level is solved exactly (a
 dense Cholesky factorisation per tick, ``dim * COARSE_NODES`` unknowns at most).
@@ -41,105 +44,77 @@ MAX_COUPLED = 4
 class Hierarchy:
     """The topology of the multigrid levels, as flat int32 tables for the device.
 
-    ``nodes[l]``: level ``l``'s node count (level 0: the world's particles). For each level, in
-    ``ints`` at the offsets in ``meta`` (see ``META``): ``row_ptr`` (nodes + 1, into the level's
-    blocks), ``cols``; for each level below the coarsest: ``agg`` (its node -> the next level's node),
-    and for the next level ``child_ptr``/``child`` (each coarse node's members, increasing) and
-    ``src_ptr``/``src`` (each coarse entry's fine entries, increasing).
+    ``sizes``: each level's node count (level 0: the world's particles). Per level, at the offsets
+    ``meta`` records (``META``; the tables follow ``meta`` in one int array, from ``tables_at``):
+    the matrix pattern ``row_ptr``/``cols`` (each row's diagonal block first); for each level with a
+    coarser one, the prolongation's pattern ``p_ptr``/``p_col``/``p_row``, what each of its blocks
+    sums (``p_a_ptr``/``p_a``: the level's matrix entries of its row towards its aggregate;
+    ``p_diag``: whether the row's node is in it), the pairs of each block of ``A P``
+    (``ap_ptr``/``ap_a``/``ap_p``), the transpose's lists ``pt_ptr``/``pt_q``; and for each coarse
+    level the pairs of each of its blocks (``src_ptr``/``src_p``/``src_ap``, into ``P`` and ``A P``
+    of the level above). Every list is in increasing order: each sum has a fixed order.
     """
 
-    #: Per-level fields of ``meta`` (``META_STRIDE`` ints each, after ``HEADER`` ints).
-    META = ("nodes", "node_off", "blk_off", "row_ptr", "cols", "agg", "child_ptr", "child", "src_ptr", "src")
+    META = ("nodes", "node_off", "blk_off", "row_ptr", "cols", "n_p", "n_ap", "p_blk", "ap_blk", "p_ptr",
+            "p_col", "p_row", "p_a_ptr", "p_a", "p_diag", "ap_ptr", "ap_a", "ap_p", "pt_ptr", "pt_q",
+            "src_ptr", "src_p", "src_ap")
     HEADER = ("levels", "tables_at") + tuple(f"slots_{g}" for g in range(MAX_COUPLED))
+    TABLES = ("row_ptr", "cols", "p_ptr", "p_col", "p_row", "p_a_ptr", "p_a", "p_diag", "ap_ptr", "ap_a",
+              "ap_p", "pt_ptr", "pt_q", "src_ptr", "src_p", "src_ap")
 
     def __init__(self, count: int, couplings: list[tuple[np.ndarray, np.ndarray]]):
-        """``couplings`` (at most ``MAX_COUPLED``): per coupled generator, its CSR over the particles (``offsets`` of length
-        ``count + 1`` or more, ``other``: the particle at the far end of each entry)."""
-        neighbours = [set() for _ in range(count)]
+        """``couplings`` (at most ``MAX_COUPLED``): per coupled generator, its CSR over the particles
+        (``offsets`` of length ``count + 1`` or more, ``other``: the particle at the far end of each
+        entry)."""
+        rows_i, rows_j = [np.arange(count)], [np.arange(count)]
         for offsets, other in couplings:
-            for i in range(count):
-                for e in range(offsets[i], offsets[i + 1]):
-                    j = int(other[e])
-                    if j != i:
-                        neighbours[i].add(j)
-        rows = [[i] + sorted(neighbours[i]) for i in range(count)]
+            owner = np.repeat(np.arange(count), np.diff(offsets[:count + 1]))
+            far = np.asarray(other[:len(owner)], np.int64)
+            keep = far != owner
+            rows_i.append(owner[keep])
+            rows_j.append(far[keep])
+        level, key = _pattern(np.concatenate(rows_i), np.concatenate(rows_j), count)
         self.slots = []
-        for offsets, other in couplings:
-            slot = np.zeros(len(other), np.int32)
-            for i in range(count):
-                where = {j: k for k, j in enumerate(rows[i])}
-                for e in range(offsets[i], offsets[i + 1]):
-                    slot[e] = where[int(other[e])]
-            self.slots.append(slot)
-        self.levels = [self._pattern(rows)]
+        for offsets, other in couplings:  # each CSR entry's block within its row
+            owner = np.repeat(np.arange(count), np.diff(offsets[:count + 1]))
+            far = np.asarray(other[:len(owner)], np.int64)
+            entry = np.searchsorted(key, _order_key(owner, far, count))
+            self.slots.append((entry - level["row_ptr"][owner]).astype(np.int32))
+        self.levels = [level]
         while self.levels[-1]["nodes"] > COARSE_NODES and len(self.levels) < MAX_LEVELS:
             fine = self.levels[-1]
             agg, count_c = aggregate(fine)
             if count_c == 0 or count_c == int((agg >= 0).sum()):
                 break  # nothing coupled, or nothing merged: coarsening stops
-            self.levels.append(self._coarsen(fine, agg, count_c))
+            self.levels.append(_coarsen(fine, agg, count_c))
         self._flatten()
-
-    @staticmethod
-    def _pattern(rows: list[list[int]]) -> dict:
-        row_ptr = np.zeros(len(rows) + 1, np.int64)
-        row_ptr[1:] = np.cumsum([len(r) for r in rows])
-        cols = np.array([j for r in rows for j in r], np.int64)
-        return {"nodes": len(rows), "row_ptr": row_ptr, "cols": cols}
-
-    def _coarsen(self, fine: dict, agg: np.ndarray, count_c: int) -> dict:
-        fine["agg"] = agg
-        row_of = np.repeat(np.arange(fine["nodes"]), np.diff(fine["row_ptr"]))
-        ci, cj = agg[row_of], agg[fine["cols"]]
-        kept = (ci >= 0) & (cj >= 0)  # blocks of nodes no coarser level carries add to nothing
-        entries = np.nonzero(kept)[0]
-        ci, cj = ci[kept], cj[kept]
-        rows = [[I] for I in range(count_c)]
-        seen = [set([I]) for I in range(count_c)]
-        for I, J in zip(ci, cj):
-            if J not in seen[I]:
-                seen[I].add(J)
-                rows[I].append(J)
-        rows = [[r[0]] + sorted(r[1:]) for r in rows]
-        coarse = self._pattern(rows)
-        where = {}
-        for I in range(count_c):
-            for k, J in enumerate(rows[I]):
-                where[(I, J)] = coarse["row_ptr"][I] + k
-        target = np.array([where[(I, J)] for I, J in zip(ci, cj)], np.int64)
-        order = np.argsort(target, kind="stable")  # each target's fine entries in increasing order
-        coarse["src"] = entries[order]
-        coarse["src_ptr"] = np.concatenate([[0], np.cumsum(np.bincount(target, minlength=len(coarse["cols"])))])
-        members = np.argsort(agg, kind="stable")
-        coarse["child"] = members[agg[members] >= 0]
-        coarse["child_ptr"] = np.concatenate([[0], np.cumsum(np.bincount(agg[agg >= 0], minlength=count_c))])
-        return coarse
 
     def _flatten(self) -> None:
         """Concatenate every table into ``ints`` and record the offsets in ``meta``."""
         chunks, size = [], 0
         stride = len(self.META)
-        meta = np.zeros(len(self.HEADER) + stride * len(self.levels), np.int64)
+        meta = np.full(len(self.HEADER) + stride * len(self.levels), -1, np.int64)
         node_off = blk_off = 0
         for l, lev in enumerate(self.levels):
             base = len(self.HEADER) + stride * l
             fields = {"nodes": lev["nodes"], "node_off": node_off, "blk_off": blk_off}
-            for name in ("row_ptr", "cols", "agg", "child_ptr", "child", "src_ptr", "src"):
-                table = lev.get(name)
-                if table is None:
-                    fields[name] = -1
-                    continue
-                fields[name] = size
-                chunks.append(np.asarray(table, np.int64))
-                size += len(table)
-            for k, name in enumerate(self.META):
-                meta[base + k] = fields[name]
-            node_off += lev["nodes"]
             blk_off += len(lev["cols"])
-        for slot in self.slots:
-            chunks.append(slot)
+            if "p_col" in lev:
+                fields.update(n_p=len(lev["p_col"]), n_ap=len(lev["ap_ptr"]) - 1, p_blk=blk_off,
+                              ap_blk=blk_off + len(lev["p_col"]))
+                blk_off += len(lev["p_col"]) + len(lev["ap_ptr"]) - 1
+            for name in self.TABLES:
+                if name in lev:
+                    fields[name] = size
+                    chunks.append(np.asarray(lev[name], np.int64))
+                    size += len(lev[name])
+            for k, name in enumerate(self.META):
+                meta[base + k] = fields.get(name, -1)
+            node_off += lev["nodes"]
         slot_offsets = np.cumsum([size] + [len(s) for s in self.slots])[:-1]
+        chunks.extend(self.slots)
         meta[0], meta[1] = len(self.levels), len(meta)
+        meta[2:2 + MAX_COUPLED] = 0
         meta[2:2 + len(slot_offsets)] = slot_offsets
         self.meta = meta.astype(np.int32)
         self.ints = (np.concatenate(chunks) if chunks else np.zeros(1)).astype(np.int32)
@@ -155,6 +130,72 @@ class Hierarchy:
     def sizes(self) -> list[int]:
         """Node count per level, finest first."""
         return [lev["nodes"] for lev in self.levels]
+
+
+def _order_key(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
+    """A sort key putting entry (i, j) in row i, the diagonal first, then the columns increasing."""
+    i, j = np.asarray(i, np.int64), np.asarray(j, np.int64)
+    return i * (n + 1) + np.where(i == j, 0, j + 1)
+
+
+def _pattern(i: np.ndarray, j: np.ndarray, n: int) -> tuple[dict, np.ndarray]:
+    """The pattern of the entries (i, j) (duplicates merged; every row has its diagonal first) and
+    the sorted keys of its entries."""
+    key = np.unique(_order_key(i, j, n))
+    rows = key // (n + 1)
+    cols = np.where(key % (n + 1) == 0, rows, key % (n + 1) - 1)
+    row_ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n))])
+    return {"nodes": n, "row_ptr": row_ptr, "cols": cols}, key
+
+
+def _ranges(ptr: np.ndarray, items: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each item k, every index of ``ptr[items[k]]..ptr[items[k] + 1]``: (position of k, index)."""
+    starts, ends = ptr[items], ptr[items + 1]
+    lens = ends - starts
+    which = np.repeat(np.arange(len(items)), lens)
+    inner = np.arange(lens.sum()) - np.repeat(np.cumsum(lens) - lens, lens)
+    return which, starts[which] + inner
+
+
+def _lists(target: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """CSR (ptr, order) grouping the items by ``target``, each group in item order."""
+    order = np.argsort(target, kind="stable")
+    return np.concatenate([[0], np.cumsum(np.bincount(target, minlength=count))]), order
+
+
+def _coarsen(fine: dict, agg: np.ndarray, count_c: int) -> dict:
+    """The smoothed prolongation of ``fine`` (its node -> aggregate ``agg``), the next level's pattern
+    and every list that refills their numbers per tick (``Hierarchy``)."""
+    n, row_ptr, cols = fine["nodes"], fine["row_ptr"], fine["cols"]
+    fine["agg"] = agg
+    row_of = np.repeat(np.arange(n), np.diff(row_ptr))
+    # P = (I - w D^-1 A) T: row i has a block for each aggregate among i's row of A
+    a_agg = agg[cols]
+    towards = np.nonzero(a_agg >= 0)[0]  # the A entries that smooth into some aggregate
+    p_key_of_a = row_of[towards] * count_c + a_agg[towards]
+    p_key = np.unique(p_key_of_a)
+    fine["p_row"], fine["p_col"] = p_key // count_c, p_key % count_c
+    fine["p_ptr"] = np.concatenate([[0], np.cumsum(np.bincount(fine["p_row"], minlength=n))])
+    fine["p_a_ptr"], order = _lists(np.searchsorted(p_key, p_key_of_a), len(p_key))
+    fine["p_a"] = towards[order]
+    fine["p_diag"] = (agg[fine["p_row"]] == fine["p_col"]).astype(np.int64)
+    # A P: for A entry (i, k), every P block of row k
+    e, q = _ranges(fine["p_ptr"], cols)
+    ap_key_of_pair = row_of[e] * count_c + fine["p_col"][q]
+    ap_key = np.unique(ap_key_of_pair)
+    ap_row, ap_col = ap_key // count_c, ap_key % count_c
+    fine["ap_ptr"], order = _lists(np.searchsorted(ap_key, ap_key_of_pair), len(ap_key))
+    fine["ap_a"], fine["ap_p"] = e[order], q[order]
+    # P^T (A P): for P block (i, I), every block (i, J) of A P
+    ap_ptr_rows = np.concatenate([[0], np.cumsum(np.bincount(ap_row, minlength=n))])
+    q2, r = _ranges(ap_ptr_rows, fine["p_row"])
+    coarse, c_key = _pattern(fine["p_col"][q2], ap_col[r], count_c)
+    coarse["src_ptr"], order = _lists(np.searchsorted(c_key, _order_key(fine["p_col"][q2], ap_col[r], count_c)),
+                                      len(c_key))
+    coarse["src_p"], coarse["src_ap"] = q2[order], r[order]
+    # restriction P^T r: each aggregate's P blocks, by row
+    fine["pt_ptr"], fine["pt_q"] = _lists(fine["p_col"], count_c)
+    return coarse
 
 
 def aggregate(level: dict) -> tuple[np.ndarray, int]:

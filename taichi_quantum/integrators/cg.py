@@ -51,7 +51,7 @@ import warnings
 from .. import _checks
 from ..errors import ConvergenceWarning, SolverNotConverged
 from ..runtime import RUNTIME
-from .amg import Hierarchy
+from .amg import COARSE_NODES, MAX_COUPLED, Hierarchy
 from .amg_kernels import amg_arrays, amg_pack_type
 from .cg_kernels import (CONV, DONE, FAIL_ITERS, FAIL_RES, FAIL_TICK, FAILS, ITERS, RESID, STOP, STOP_NON_FINITE,
                          STOP_RAISE, TICKS_DONE, cg_kernels, scratch_arrays, scratch_pack_type)
@@ -128,6 +128,8 @@ class ImplicitSolver:
 
     @preconditioner.setter
     def preconditioner(self, value: str) -> None:
+        if not isinstance(value, str):
+            raise TypeError(f"preconditioner must be a string, one of {PRECONDITIONERS}, got {value!r}")
         if value not in PRECONDITIONERS:
             raise ValueError(f"preconditioner must be one of {PRECONDITIONERS}, got {value!r}")
         self._preconditioner = value
@@ -190,9 +192,9 @@ class ImplicitSolver:
         if self._arrays is None:
             self._allocate(stages.state)
         serial = stages.serial or (RUNTIME.arch == "cpu" and stages.state.capacity <= CG_SERIAL_MAX)
-        kern = cg_kernels(stages.code, serial)
         d, c, n, h = stages.data, self._arrays, ctx.n, ctx.dt
-        m = self._multigrid(stages, n, kern.mg is not None)
+        m, multigrid = self._multigrid(stages, n, serial)
+        kern = cg_kernels(stages.code, serial, multigrid)
         raising = int(self._on_failure == "raise")
         kern.start_batch(c)
         if serial:
@@ -202,22 +204,23 @@ class ImplicitSolver:
             stats = self._parallel_batch(kern, d, c, m, ctx, ticks, raising)
         return self._report(stats, ctx.tick)
 
-    def _multigrid(self, stages, n: int, available: bool):
-        """The V-cycle's pack for this world's topology (built when the stages, the particle count or
-        the choice change; a placeholder that turns it off where it does not apply)."""
-        want = available and self._preconditioner == "multigrid"
+    def _multigrid(self, stages, n: int, serial: bool):
+        """The V-cycle's pack for this world's topology and whether it applies (built again when the
+        stages, the particle count or the choice change). It applies to a serial solve of more than
+        ``amg.COARSE_NODES`` particles with springs between them, up to ``amg.MAX_COUPLED`` spring
+        generators; elsewhere the pack is a placeholder and CG uses block Jacobi."""
+        coupled = [g.coupling() for g in stages.generators if hasattr(g, "coupling")]
+        want = (serial and self._preconditioner == "multigrid" and n > COARSE_NODES
+                and 0 < len(coupled) <= MAX_COUPLED)
         cached = self._hierarchy
         if cached is not None and cached[0] is stages and cached[1] == n and cached[2] == want:
-            return cached[4]
-        hierarchy = None
-        if want:
-            coupled = [g.coupling() for g in stages.generators if hasattr(g, "coupling")]
-            hierarchy = Hierarchy(n, coupled)
-            hierarchy = hierarchy if hierarchy.usable else None
+            return cached[4], cached[3] is not None
+        hierarchy = Hierarchy(n, coupled) if want else None
+        hierarchy = hierarchy if hierarchy is not None and hierarchy.usable else None
         state = stages.state
         pack = amg_pack_type(state.dim, state.real)(**amg_arrays(hierarchy, state.dim, state.real))
         self._hierarchy = (stages, n, want, hierarchy, pack)
-        return pack
+        return pack, hierarchy is not None
 
     def _parallel_batch(self, kern, d, c, m, ctx, ticks: int, raising: int):
         """One launch per stage; the convergence flag is read back after a chunk of iterations (the

@@ -72,15 +72,15 @@ def scratch_arrays(capacity: int, dim: int, real) -> dict:
 _CG_KERNELS: dict = {}
 
 
-def cg_kernels(code, serial: bool) -> "CGKernels":
-    """The CG kernels of the structure of ``code`` (a ``StageCode``), serial or parallel, built once
-    per structure and kind."""
-    key = (code.key, serial)
+def cg_kernels(code, serial: bool, multigrid: bool) -> "CGKernels":
+    """The CG kernels of the structure of ``code`` (a ``StageCode``), serial or parallel, with the
+    multigrid V-cycle or block Jacobi, built once per structure and kind."""
+    key = (code.key, serial, multigrid)
     kernels = _CG_KERNELS.get(key)
     if kernels is None:
         if any(k[0][0] != code.key[0] for k in _CG_KERNELS):
             _CG_KERNELS.clear()  # compiled for an earlier tq.init: Taichi has dropped them
-        kernels = _CG_KERNELS[key] = CGKernels(code, serial)
+        kernels = _CG_KERNELS[key] = CGKernels(code, serial, multigrid)
     return kernels
 
 
@@ -88,15 +88,14 @@ def cg_kernels(code, serial: bool) -> "CGKernels":
 class CGKernels:
     """The implicit tick's kernels for one structure (see the module docstring)."""
 
-    def __init__(self, code, serial: bool):
+    def __init__(self, code, serial: bool, multigrid: bool):
         self.real, self.dim, self.serial = code.real, code.dim, serial
         self.generators = code.generators
         self.implicit = tuple(g for g in code.generators if hasattr(g, "jacobian_apply"))
         self.non_finite = code.non_finite
-        #: the multigrid V-cycle (serial kernels of a structure with coupled springs only; off at run
-        #: time while the solver's hierarchy has fewer than 2 levels: block Jacobi then)
-        coupled = any(hasattr(g, "add_coupling_blocks") for g in self.implicit)
-        self.mg = Multigrid(code, self.implicit) if serial and coupled else None
+        #: the multigrid V-cycle (serial kernels only, where the solver has a hierarchy: compiled only
+        #: then, since it makes the kernel several times slower to compile than block Jacobi)
+        self.mg = Multigrid(code, self.implicit) if multigrid else None
         self.has_mg = self.mg is not None
         self._build(code.pack_type, scratch_pack_type(code.dim, code.real), amg_pack_type(code.dim, code.real))
 
@@ -184,21 +183,22 @@ class CGKernels:
             c.cg_w[0, i] = b.dot(zi)
             c.cg_w[1, i] = b.dot(b)
         if ti.static(self.has_mg):
-            if self.mg.on(mgp):
-                self.mg.assemble(d, mgp, n, h)
-                self.mg.vcycle(d, mgp, c.cg_vec, R_ROW, Z_ROW, n)
-                for i in range(n):
-                    zi = c.cg_vec[Z_ROW, i]
-                    c.cg_p[i] = zi
-                    c.cg_w[0, i] = c.cg_vec[R_ROW, i].dot(zi)
+            # the V-cycle's levels for this tick; its first z = V r is the first iteration's
+            # (iterate_multigrid: p = 0 and rz = 0 make that iteration's beta 0)
+            self.mg.assemble(d, mgp, n, h)
+            for i in range(n):
+                c.cg_p[i] = ti.Vector.zero(self.real, self.dim)
         self.block_sums(c, n, self.always)
         for _ in range(1):
-            c.cg_part[2, RZ] = self.total(c, n, 0)
+            if ti.static(self.has_mg):
+                c.cg_part[2, RZ] = 0.0
+            else:
+                c.cg_part[2, RZ] = self.total(c, n, 0)
             c.cg_part[2, BB] = self.total(c, n, 1)
             c.cg_part[2, RR] = c.cg_part[2, BB]
 
     @ti.func
-    def iterate(self, d: ti.template(), c: ti.template(), mgp: ti.template(), n, h2, live: ti.template()):
+    def iterate(self, d: ti.template(), c: ti.template(), n, h2, live: ti.template()):
         """One preconditioned CG iteration (each loop skipped where ``live(c)`` is false)."""
         ti.loop_config(serialize=self.serial)
         for i in range(n):
@@ -226,11 +226,6 @@ class CGKernels:
                 c.cg_vec[Z_ROW, i] = zi
                 c.cg_w[0, i] = ri.dot(zi)
                 c.cg_w[1, i] = ri.dot(ri)
-        if ti.static(self.has_mg):
-            if self.mg.on(mgp):
-                self.mg.vcycle(d, mgp, c.cg_vec, R_ROW, Z_ROW, n)
-                for i in range(n):
-                    c.cg_w[0, i] = c.cg_vec[R_ROW, i].dot(c.cg_vec[Z_ROW, i])
         self.block_sums(c, n, live)
         for _ in range(1):
             if live(c):
@@ -242,6 +237,41 @@ class CGKernels:
         for i in range(n):
             if live(c):
                 c.cg_p[i] = c.cg_vec[Z_ROW, i] + c.cg_part[2, BETA] * c.cg_p[i]
+
+    @ti.func
+    def iterate_multigrid(self, d: ti.template(), c: ti.template(), mgp: ti.template(), n, h2):
+        """One CG iteration preconditioned by the V-cycle, in the order that applies it once (serial
+        kernels only): z = V r, beta = r.z / rz, p = z + beta p, q = A p, alpha = r.z / p.q,
+        dv += alpha p, r -= alpha q."""
+        self.mg.vcycle(d, mgp, c.cg_vec, R_ROW, Z_ROW, n)
+        for i in range(n):
+            c.cg_w[0, i] = c.cg_vec[R_ROW, i].dot(c.cg_vec[Z_ROW, i])
+        self.block_sums(c, n, self.always)
+        for _ in range(1):
+            rz = self.total(c, n, 0)
+            c.cg_part[2, BETA] = rz / c.cg_part[2, RZ] if c.cg_part[2, RZ] > 0 else 0.0
+            c.cg_part[2, RZ] = rz
+        for i in range(n):
+            c.cg_p[i] = c.cg_vec[Z_ROW, i] + c.cg_part[2, BETA] * c.cg_p[i]
+        for i in range(n):
+            ap = c.cg_p[i]  # identity rows of fixed particles (z, so p, is zero there)
+            if d.inv_mass[i] > 0:
+                ap = c.cg_p[i] / d.inv_mass[i] - h2 * self.stiffness_apply(d, i, c.cg_p)
+            c.cg_q[i] = ap
+            c.cg_w[0, i] = c.cg_p[i].dot(ap)
+        self.block_sums(c, n, self.always)
+        for _ in range(1):
+            pq = self.total(c, n, 0)
+            c.cg_part[2, ALPHA] = c.cg_part[2, RZ] / pq if pq > 0 else 0.0
+        for i in range(n):
+            alpha = c.cg_part[2, ALPHA]
+            c.cg_vec[DV_ROW, i] += alpha * c.cg_p[i]
+            ri = c.cg_vec[R_ROW, i] - alpha * c.cg_q[i]
+            c.cg_vec[R_ROW, i] = ri
+            c.cg_w[1, i] = ri.dot(ri)
+        self.block_sums(c, n, self.always)
+        for _ in range(1):
+            c.cg_part[2, RR] = self.total(c, n, 1)
 
     @ti.func
     def applies(self, c: ti.template()):
@@ -322,7 +352,10 @@ class CGKernels:
                     cg.setup(d, c, mgp, n, h)
                     cg.begin(c, n, tol)
                     while c.cg_stats[DONE] == 0:
-                        cg.iterate(d, c, mgp, n, h2, cg.always)
+                        if ti.static(cg.has_mg):
+                            cg.iterate_multigrid(d, c, mgp, n, h2)
+                        else:
+                            cg.iterate(d, c, n, h2, cg.always)
                         cg.after_iteration(c, tol, max_iterations)
                     if cg.end(d, c, n, h, damp, tol, raise_on_failure, tick) == STOP_NONE:
                         cg.apply(d, c, n, h, damp, cg.always)
@@ -335,7 +368,7 @@ class CGKernels:
 
         @ti.kernel
         def iterate(d: Pack, c: Scratch, mgp: Amg, n: ti.i32, h2: float, tol: float, max_iterations: ti.i32):
-            cg.iterate(d, c, mgp, n, h2, cg.not_done)
+            cg.iterate(d, c, n, h2, cg.not_done)
             cg.after_iteration(c, tol, max_iterations)
 
         @ti.kernel
