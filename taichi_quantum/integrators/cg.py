@@ -19,17 +19,19 @@ Baraff & Witkin ("Large steps in cloth simulation", 1998), ``F(x1) ~ F0 + K (x1 
 * Fixed particles (``inv_mass = 0``) have ``dv = 0``: their rows of the system are the identity with
   a zero right-hand side, so every CG vector stays zero on them and the springs to them act as
   springs to a wall.
-* CG is preconditioned by the inverse of each particle's own diagonal block ``m I - h^2 K_ii``
-  (block Jacobi), starts from ``dv = 0`` every tick (no warm start: a tick depends on the state
+* CG is preconditioned by a smoothed-aggregation multigrid V-cycle (``amg``, ``amg_kernels``;
+  ``preconditioner="multigrid"``, the default) where the solve is serial (the CPU, up to
+  ``CG_SERIAL_MAX`` particles) and the world has springs between more than ``amg.COARSE_NODES``
+  particles, and otherwise by the inverse of each particle's own diagonal block ``m I - h^2 K_ii``
+  (block Jacobi). It starts from ``dv = 0`` every tick (no warm start: a tick depends on the state
   ``(x, v)`` alone) and stops when the recursively updated residual reaches
   ``|r| <= tolerance |b|`` or after ``max_iterations``.
-* Cost: an iteration is one matrix-free product plus three deterministic reductions, one kernel
-  launch. Block Jacobi leaves the condition number of a stiff network growing with its size, so
-  the iterations do too (measured on hanging grids at 1/60 s, tolerance 1e-6: about 8 per tick at
-  k/m = 1e3; at k/m = 1e8 about 1,000 for 64x64 and 1,800 for 256x256 particles in 2-D motion, but
-  only one per row, 31, for a 32x32 grid moving straight down). A tick that hits ``max_iterations``
-  still applies CG's last iterate (starting from 0, CG's iterates grow towards the solution in the
-  A-norm, never beyond it; capped runs measured stayed finite) and is reported.
+* Cost: with block Jacobi the iterations grow as the square root of the condition number
+  ``~ h^2 k/m`` and with the network's size (a 64x64 hanging sheet at 1/60 s: 32 at k/m = 1e4,
+  464 at 1e8); with the V-cycle they barely grow (5 and 14-16, the same at 32x32 and 128x128;
+  docs/theory.md#the-multigrid-preconditioner). A tick that hits ``max_iterations`` still applies
+  CG's last iterate (starting from 0, CG's iterates grow towards the solution in the A-norm, never
+  beyond it; capped runs measured stayed finite) and is reported.
 
 Determinism: there are no float atomics. Every per-particle quantity is gathered; each dot product
 is summed per block of ``BLOCK`` consecutive particles into a field (blocks in parallel, each in
