@@ -143,7 +143,7 @@ def test_run_equals_a_tick_loop_and_snapshots_continue_bitwise(make_world, tmp_p
         batch.save(tmp_path / "sheet.npz")
         copy = tq.World.load(tmp_path / "sheet.npz")
         try:
-            assert copy.solver.preconditioner == "multigrid"
+            assert copy.solver.preconditioner == "auto" and copy.solver.levels == ()  # before its first solve
             for w in (batch, copy):
                 w.run(3, DT)
             assert copy.positions().tobytes() == batch.positions().tobytes()
@@ -155,9 +155,29 @@ def test_run_equals_a_tick_loop_and_snapshots_continue_bitwise(make_world, tmp_p
         loop.close()
 
 
+def test_auto_picks_the_cheaper_preconditioner(make_world):
+    """z = h omega_max above AUTO_Z: the V-cycle; below: block Jacobi (a 16x16 sheet, 1/60 s ticks:
+    z = 333 at k/m = 1e8, 3.3 at 1e4)."""
+    from taichi_quantum.integrators.cg import AUTO_Z
+    for kpm, multigrid in ((1e8, True), (1e4, False)):
+        world = hanging_sheet(16, kpm)
+        try:
+            world.run(1, DT)
+            assert (DT * (4 * kpm) ** 0.5 > AUTO_Z) == multigrid
+            assert bool(world.solver.levels) == multigrid
+            world.solver.preconditioner = "multigrid"
+            world.run(1, DT)
+            assert world.solver.levels
+            world.solver.preconditioner = "jacobi"
+            world.run(1, DT)
+            assert world.solver.levels == ()
+        finally:
+            world.close()
+
+
 @pytest.mark.parametrize("bad,error", [("amg", ValueError), ("Jacobi", ValueError), (None, TypeError), (3, TypeError)])
 def test_bad_preconditioner_is_refused(make_world, bad, error):
     world = make_world(capacity=4)
     with pytest.raises(error, match="preconditioner"):
         world.solver.preconditioner = bad
-    assert world.solver.preconditioner == "multigrid"
+    assert world.solver.preconditioner == "auto"

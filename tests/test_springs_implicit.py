@@ -1,8 +1,15 @@
-"""The springs scene with implicit_euler: the HUD and the stats show the solver's work (issue 22)."""
+"""The springs scene with implicit_euler: the HUD and the stats show the solver's work, and a real
+window stays in real time at the stiffness cap (issue 22)."""
+import math
+import shutil
+import time
+
 import numpy as np
+import pytest
 
 from scenes import app
 from scenes.springs import STIFFNESS, Springs
+from test_gui import Window, display, renderer_or_skip  # noqa: F401 (display: the Xvfb fixture)
 
 
 def test_hud_and_stats_show_the_solve_at_the_stiffness_cap():
@@ -22,3 +29,32 @@ def test_hud_and_stats_show_the_solve_at_the_stiffness_cap():
         assert not any("CG:" in text for text in scene.hud())
     finally:
         scene.close()
+
+
+@pytest.mark.gui
+@pytest.mark.skipif(not (shutil.which("Xvfb") and shutil.which("xdotool")), reason="needs Xvfb and xdotool")
+def test_the_window_stays_in_real_time_with_implicit_euler_at_the_stiffness_cap(display, tmp_path):
+    """Issue 22: the springs scene (default size, 240 Hz ticks) with implicit_euler, the stiffness
+    raised by the up key to the keys' cap: over the last 2 s of frames of the scene's own log,
+    simulated time advances at least 0.95x wall time, every tick converging."""
+    win = Window(display, tmp_path, "springs", "--integrator", "implicit_euler")
+    renderer_or_skip(win, "ggui")
+    try:
+        for _ in range(round(math.log(STIFFNESS.high / Springs.default_stiffness) / math.log(1.25)) + 2):
+            win.key("Up")
+        deadline = time.time() + 60
+        while float(win.settle(2)["stiffness"]) < STIFFNESS.high and time.time() < deadline:
+            pass
+        start = len(win.rows())
+        rows = win.wait_rows(start + 30)[start:]
+        while sum(float(row["wall_ms"]) for row in rows[10:]) < 2000 and time.time() < deadline + 60:
+            rows = win.wait_rows(start + len(rows) + 30)[start:]
+    finally:
+        assert win.quit() == 0
+    rows = rows[10:]  # a few frames after the last key
+    assert all(float(row["stiffness"]) == STIFFNESS.high for row in rows)
+    assert all(row["integrator"] == "implicit_euler" for row in rows)
+    simulated = float(rows[-1]["time"]) - float(rows[0]["time"])
+    wall = sum(float(row["wall_ms"]) for row in rows[1:]) / 1e3
+    assert simulated >= 0.95 * wall, (simulated, wall, rows[-1]["sim_ratio"], rows[-1]["cg_iterations"])
+    assert int(rows[-1]["cg_iterations"]) > 0 and float(rows[-1]["cg_residual"]) <= 1e-6

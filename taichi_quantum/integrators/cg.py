@@ -59,7 +59,14 @@ from .cg_kernels import (CONV, DONE, FAIL_ITERS, FAIL_RES, FAIL_TICK, FAILS, ITE
                          STOP_RAISE, TICKS_DONE, cg_kernels, scratch_arrays, scratch_pack_type)
 
 ON_FAILURE = ("warn", "raise")
-PRECONDITIONERS = ("multigrid", "jacobi")
+PRECONDITIONERS = ("auto", "multigrid", "jacobi")
+#: ``preconditioner="auto"`` uses the multigrid V-cycle where the stiffest spring's frequency times
+#: the tick, z = h sqrt(max 4 k / m) (the bound the stability checks use), exceeds this. Measured on
+#: this machine's sheets and the springs scene, a V-cycle iteration costs about 10 block-Jacobi
+#: iterations and its per-tick set-up about 25, while block Jacobi's iterations grow about 7 z
+#: (55 at z = 7.7 in the springs scene at its stiffness cap, 464 at z = 333 on a 64x64 sheet):
+#: block Jacobi is cheaper below z ~ 20, the V-cycle above.
+AUTO_Z = 20.0
 #: On the CPU, a world of at most this many particles solves in one serial launch per batch (the
 #: multigrid V-cycle runs there): a parallel iteration costs a kernel launch, about 1 ms of Python
 #: and runtime overhead per launch, more than the whole iteration's arithmetic at these sizes.
@@ -78,12 +85,14 @@ class ImplicitSolver:
     """
 
     def __init__(self, tolerance: float = 1e-6, max_iterations: int = 500, on_failure: str = "warn",
-                 preconditioner: str = "multigrid"):
+                 preconditioner: str = "auto"):
         self.tolerance = tolerance
         self.max_iterations = max_iterations
         self.on_failure = on_failure
         self.preconditioner = preconditioner
-        self._hierarchy = None  # (stages, particle count, preconditioner, Hierarchy or None, its pack)
+        self._hierarchy = None  # (stages, particle count, Hierarchy or None, host inv_mass) of the last solve
+        self._packs = {}  # whether the V-cycle applies -> its argument pack for the cached hierarchy
+        self._multigrid_on = False
         self.iterations = 0  #: CG iterations of the last implicit tick
         self.residual = 0.0  #: relative residual reached by the last implicit tick
         self.converged = True  #: whether the last implicit tick reached the tolerance
@@ -122,10 +131,12 @@ class ImplicitSolver:
 
     @property
     def preconditioner(self) -> str:
-        """``"multigrid"`` (the default): an aggregation multigrid V-cycle (``integrators.amg``),
-        whose iterations barely grow with stiffness or size, where the world has springs and solves
-        serially (the CPU, up to ``CG_SERIAL_MAX`` particles); block Jacobi elsewhere.
-        ``"jacobi"``: each particle's own block everywhere."""
+        """``"multigrid"``: an aggregation multigrid V-cycle (``integrators.amg``), whose iterations
+        barely grow with stiffness or size, where the world has springs between more than
+        ``amg.COARSE_NODES`` particles and solves serially (the CPU, up to ``CG_SERIAL_MAX``
+        particles); block Jacobi elsewhere. ``"jacobi"``: each particle's own block everywhere.
+        ``"auto"`` (the default): the V-cycle where it applies and the springs are stiff for the
+        tick (z = h omega_max > ``AUTO_Z``), block Jacobi otherwise, the cheaper of the two."""
         return self._preconditioner
 
     @preconditioner.setter
@@ -140,7 +151,7 @@ class ImplicitSolver:
     def levels(self) -> tuple[int, ...]:
         """Node counts of the multigrid levels the last solve used, finest first (() for block Jacobi)."""
         h = self._hierarchy
-        return tuple(h[3].sizes) if h is not None and h[3] is not None else ()
+        return tuple(h[2].sizes) if self._multigrid_on and h is not None and h[2] is not None else ()
 
     # -- snapshots ---------------------------------------------------------------------------------
     #: The settings, then the last-tick statistics (restored too, so a restored world reads the
@@ -176,6 +187,7 @@ class ImplicitSolver:
         """Drop the scratch arrays (``World.close`` calls this)."""
         self._arrays = None
         self._hierarchy = None
+        self._packs = {}
 
     def _allocate(self, state) -> None:
         arrays = scratch_arrays(state.capacity, state.dim, state.real)
@@ -195,7 +207,7 @@ class ImplicitSolver:
             self._allocate(stages.state)
         serial = stages.serial or (RUNTIME.arch == "cpu" and stages.state.capacity <= CG_SERIAL_MAX)
         d, c, n, h = stages.data, self._arrays, ctx.n, ctx.dt
-        m, multigrid = self._multigrid(stages, n, serial)
+        m, multigrid = self._multigrid(stages, n, serial, h)
         kern = cg_kernels(stages.code, serial, multigrid)
         raising = int(self._on_failure == "raise")
         kern.start_batch(c)
@@ -206,23 +218,34 @@ class ImplicitSolver:
             stats = self._parallel_batch(kern, d, c, m, ctx, ticks, raising)
         return self._report(stats, ctx.tick)
 
-    def _multigrid(self, stages, n: int, serial: bool):
-        """The V-cycle's pack for this world's topology and whether it applies (built again when the
-        stages, the particle count or the choice change). It applies to a serial solve of more than
-        ``amg.COARSE_NODES`` particles with springs between them, up to ``amg.MAX_COUPLED`` spring
-        generators; elsewhere the pack is a placeholder and CG uses block Jacobi."""
-        coupled = [g.coupling() for g in stages.generators if hasattr(g, "coupling")]
-        want = (serial and self._preconditioner == "multigrid" and n > COARSE_NODES
-                and 0 < len(coupled) <= MAX_COUPLED)
+    def _multigrid(self, stages, n: int, serial: bool, h: float):
+        """The V-cycle's pack for this world and whether it applies to this batch of ``h`` ticks.
+        It can apply to a serial solve of more than ``amg.COARSE_NODES`` particles with springs
+        between them (up to ``amg.MAX_COUPLED`` spring generators); ``"auto"`` then also asks for
+        z > ``AUTO_Z``. The hierarchy is built once per stages and particle count; elsewhere the
+        pack is a placeholder and CG uses block Jacobi."""
         cached = self._hierarchy
-        if cached is not None and cached[0] is stages and cached[1] == n and cached[2] == want:
-            return cached[4], cached[3] is not None
-        hierarchy = Hierarchy(n, coupled) if want else None
-        hierarchy = hierarchy if hierarchy is not None and hierarchy.usable else None
-        state = stages.state
-        pack = amg_pack_type(state.dim, state.real)(**amg_arrays(hierarchy, state.dim, state.real))
-        self._hierarchy = (stages, n, want, hierarchy, pack)
-        return pack, hierarchy is not None
+        if cached is None or cached[0] is not stages or cached[1] != n:
+            coupled = [g.coupling() for g in stages.generators if hasattr(g, "coupling")]
+            hierarchy = None
+            if serial and n > COARSE_NODES and 0 < len(coupled) <= MAX_COUPLED:
+                hierarchy = Hierarchy(n, coupled)
+                hierarchy = hierarchy if hierarchy.usable else None
+            inv_mass = stages.data.inv_mass.to_numpy()[:n] if hierarchy is not None else None
+            cached = self._hierarchy = (stages, n, hierarchy, inv_mass)
+            self._packs = {}
+        hierarchy, inv_mass = cached[2], cached[3]
+        on = hierarchy is not None and self._preconditioner != "jacobi"
+        if on and self._preconditioner == "auto":
+            omega2 = sum(g.max_frequency_squared(inv_mass) for g in stages.generators
+                         if hasattr(g, "jacobian_apply"))
+            on = h * math.sqrt(omega2) > AUTO_Z
+        if on not in self._packs:
+            state = stages.state
+            arrays = amg_arrays(hierarchy if on else None, state.dim, state.real)
+            self._packs[on] = amg_pack_type(state.dim, state.real)(**arrays)
+        self._multigrid_on = on
+        return self._packs[on], on
 
     def _parallel_batch(self, kern, d, c, m, ctx, ticks: int, raising: int):
         """One launch per stage; the convergence flag is read back after a chunk of iterations (the
