@@ -157,7 +157,7 @@ def test_run_equals_a_tick_loop_and_snapshots_continue_bitwise(make_world, tmp_p
 
 def test_auto_picks_the_cheaper_preconditioner(make_world):
     """z = h omega_max above AUTO_Z: the V-cycle; below: block Jacobi (a 16x16 sheet, 1/60 s ticks:
-    z = 333 at k/m = 1e8, 3.3 at 1e4)."""
+    z = 333 at k/m = 1e8, 3.3 at 1e4; the fixed springs add to omega_max)."""
     from taichi_quantum.integrators.cg import AUTO_Z
     for kpm, multigrid in ((1e8, True), (1e4, False)):
         world = hanging_sheet(16, kpm)

@@ -62,11 +62,10 @@ ON_FAILURE = ("warn", "raise")
 PRECONDITIONERS = ("auto", "multigrid", "jacobi")
 #: ``preconditioner="auto"`` uses the multigrid V-cycle where the stiffest spring's frequency times
 #: the tick, z = h sqrt(max 4 k / m) (the bound the stability checks use), exceeds this. Measured on
-#: this machine's sheets and the springs scene, a V-cycle iteration costs about 10 block-Jacobi
-#: iterations and its per-tick set-up about 25, while block Jacobi's iterations grow about 7 z
-#: (55 at z = 7.7 in the springs scene at its stiffness cap, 464 at z = 333 on a 64x64 sheet):
-#: block Jacobi is cheaper below z ~ 20, the V-cycle above.
-AUTO_Z = 20.0
+#: this machine (python -m taichi_quantum.bench --workload implicit, both forced): the springs scene
+#: at 10,000 N/m (z = 5.9) ticks in 2.2 ms with block Jacobi and 3.3 with the V-cycle, at 26,000 N/m
+#: (z = 9.5) in 4.3 and 2.7; the 64x64 sheet at k/m = 1e4 (z = 3.3) in 5.9 and 9.0.
+AUTO_Z = 8.0
 #: On the CPU, a world of at most this many particles solves in one serial launch per batch (the
 #: multigrid V-cycle runs there): a parallel iteration costs a kernel launch, about 1 ms of Python
 #: and runtime overhead per launch, more than the whole iteration's arithmetic at these sizes.
