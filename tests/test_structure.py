@@ -39,7 +39,7 @@ def test_a_second_world_of_the_same_structure_compiles_nothing(integrator):
         assert _compiled(kernels.run_serial) == compiled["serial"]
         assert _compiled(code.energy) == compiled["energy"]
         if integrator == "implicit_euler":
-            assert _compiled(cg_kernels(code).run_serial) == 1
+            assert _compiled(cg_kernels(code, serial=True, multigrid=False).run_serial) == 1
 
 
 def test_another_structure_gets_its_own_code():

@@ -235,11 +235,13 @@ class ForceGenerator:
         """The pack annotations of :meth:`pack_members`."""
         return {f"{slot}_{name}": ti.types.ndarray(self._element(kind), 1) for name, kind in self._kinds.items()}
 
-    def code_twin(self, slot: str) -> "ForceGenerator":
+    def code_twin(self, slot: str, serial: bool = False) -> "ForceGenerator":
         """A data-free object of this class that the structure's kernels are compiled from: the
-        ``slot``, precision, dimension, array names and ``static_code()``, nothing of this world."""
+        ``slot``, precision, dimension, array names, ``static_code()`` and whether the structure
+        runs serially (``_serial``: a generator may then compile smaller code with the same
+        arithmetic), nothing of this world."""
         twin = object.__new__(type(self))
-        twin.slot, twin._real, twin._dim = slot, self._real, self._dim
+        twin.slot, twin._real, twin._dim, twin._serial = slot, self._real, self._dim, serial
         twin._names = tuple(self._kinds)
         twin.__dict__.update(self.static_code())
         return twin

@@ -197,29 +197,47 @@ class Magnetism(CoulombLaw):
         if p.member[i]:
             kq = p.k[0] * d.charge[i]
             eps = p.eps[0]
-            acc = ti.Matrix.zero(self._real, self._dim, LANES)
-            # A do-while over the groups (there is always one: the arrays are LANES-padded). With a
-            # for loop's zero-trip guard, LLVM's SLP vectoriser bundles each lane's x and y
-            # accumulators together (2-wide, with a shuffle per term); with the guard gone it packs
-            # the 8 lanes of each coordinate (8-wide). The same bits; measured on the 4,096-charge
-            # tick, f32, one thread: 32 -> 12 ms of CPU time.
             groups = p.lane_q.shape[0] // LANES
-            g = 0
-            while True:
-                for l in ti.static(range(LANES)):
-                    t = g * LANES + l
-                    xj = ti.Vector.zero(self._real, self._dim)
-                    for k in ti.static(range(self._dim)):
-                        xj[k] = lanes[k][t]
-                    # j == i needs no test: d = 0 there, and the law gives exactly zero at r = 0
-                    dx = xi - xj
-                    c = self.coulomb_coefficient(dx.dot(dx), kq * p.lane_q[t], eps)
-                    for k in ti.static(range(self._dim)):
-                        self.lane_add(acc, k, l, c, xi, xj)
-                g += 1
-                if g >= groups:
-                    break
-            f = self.lane_sum(acc)
+            if ti.static(self._serial):
+                # A serial world (fewer than 128 members) needs no vector code: lane by lane, the
+                # same terms in the same order into one accumulator, added into f in lane order:
+                # the unrolled gather's bits, compiled in a fraction of its time (each stage of a
+                # tick inlines its own copy; a 10-particle rk4 world with magnetism alone: 6.8 s
+                # -> 2.1 s to its first run(10) with no disk cache, on the 2-core AMD VM).
+                for l in range(LANES):
+                    a = ti.Vector.zero(self._real, self._dim)
+                    for g in range(groups):
+                        t = g * LANES + l
+                        xj = ti.Vector.zero(self._real, self._dim)
+                        for k in ti.static(range(self._dim)):
+                            xj[k] = lanes[k][t]
+                        dx = xi - xj
+                        c = self.coulomb_coefficient(dx.dot(dx), kq * p.lane_q[t], eps)
+                        a += c * dx  # lane_add's term, the same bits (see there)
+                    f += a
+            else:
+                acc = ti.Matrix.zero(self._real, self._dim, LANES)
+                # A do-while over the groups (there is always one: the arrays are LANES-padded). With a
+                # for loop's zero-trip guard, LLVM's SLP vectoriser bundles each lane's x and y
+                # accumulators together (2-wide, with a shuffle per term); with the guard gone it packs
+                # the 8 lanes of each coordinate (8-wide). The same bits; measured on the 4,096-charge
+                # tick, f32, one thread: 32 -> 12 ms of CPU time.
+                g = 0
+                while True:
+                    for l in ti.static(range(LANES)):
+                        t = g * LANES + l
+                        xj = ti.Vector.zero(self._real, self._dim)
+                        for k in ti.static(range(self._dim)):
+                            xj[k] = lanes[k][t]
+                        # j == i needs no test: d = 0 there, and the law gives exactly zero at r = 0
+                        dx = xi - xj
+                        c = self.coulomb_coefficient(dx.dot(dx), kq * p.lane_q[t], eps)
+                        for k in ti.static(range(self._dim)):
+                            self.lane_add(acc, k, l, c, xi, xj)
+                    g += 1
+                    if g >= groups:
+                        break
+                f = self.lane_sum(acc)
         return f
 
     @ti.func
@@ -234,18 +252,29 @@ class Magnetism(CoulombLaw):
             kq = p.k[0] * d.charge[i]
             eps = p.eps[0]
             m = p.members.shape[0]
-            acc = ti.Matrix.zero(self._real, self._dim, LANES)
-            for g in range((m + LANES - 1) // LANES):
-                for l in ti.static(range(LANES)):
-                    t = g * LANES + l
-                    if t < m:
-                        j = self.member_id(p, t)
-                        xj = d.x[s, j]
-                        dx = xi - xj
-                        c = self.coulomb_coefficient(dx.dot(dx), kq * d.charge[j], eps)
-                        for k in ti.static(range(self._dim)):
-                            self.lane_add(acc, k, l, c, xi, xj)
-            f = self.lane_sum(acc)
+            if ti.static(self._serial):  # lane by lane, as in prepared_force: the same bits
+                for l in range(LANES):
+                    a = ti.Vector.zero(self._real, self._dim)
+                    for g in range((m + LANES - 1) // LANES):
+                        t = g * LANES + l
+                        if t < m:
+                            j = self.member_id(p, t)
+                            dx = xi - d.x[s, j]
+                            a += self.coulomb_coefficient(dx.dot(dx), kq * d.charge[j], eps) * dx
+                    f += a
+            else:
+                acc = ti.Matrix.zero(self._real, self._dim, LANES)
+                for g in range((m + LANES - 1) // LANES):
+                    for l in ti.static(range(LANES)):
+                        t = g * LANES + l
+                        if t < m:
+                            j = self.member_id(p, t)
+                            xj = d.x[s, j]
+                            dx = xi - xj
+                            c = self.coulomb_coefficient(dx.dot(dx), kq * d.charge[j], eps)
+                            for k in ti.static(range(self._dim)):
+                                self.lane_add(acc, k, l, c, xi, xj)
+                f = self.lane_sum(acc)
         return f
 
     @ti.func

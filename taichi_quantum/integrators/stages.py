@@ -102,7 +102,7 @@ class StageCode:
     def __init__(self, key: tuple, state: ParticleState, generators: tuple, serial: bool):
         self.key = key
         self.real, self.dim, self.serial = state.real, state.dim, serial
-        self.generators = tuple(gen.code_twin(f"g{j}") for j, gen in enumerate(generators))
+        self.generators = tuple(gen.code_twin(f"g{j}", serial) for j, gen in enumerate(generators))
         self.fused = not any(g.coupled for g in generators)
         self.velocity_dependent = any(g.velocity_dependent for g in generators)
         types = ParticleState.member_types(state.dim, state.real)
