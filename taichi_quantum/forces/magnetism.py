@@ -164,6 +164,14 @@ class Magnetism(CoulombLaw):
         return tuple(getattr(p, name) for name in LANE_AXES[:self._dim])
 
     @ti.func
+    def lane_position(self, lanes: ti.template(), t):
+        """Member ``t``'s position from the per-coordinate arrays ``prepare`` filled."""
+        xj = ti.Vector.zero(self._real, self._dim)
+        for k in ti.static(range(self._dim)):
+            xj[k] = lanes[k][t]
+        return xj
+
+    @ti.func
     def lane_sum(self, acc):
         """The force from the lane accumulators ``acc`` (dim x LANES), added in lane order."""
         f = ti.Vector.zero(self._real, self._dim)
@@ -208,10 +216,7 @@ class Magnetism(CoulombLaw):
                     a = ti.Vector.zero(self._real, self._dim)
                     for g in range(groups):
                         t = g * LANES + l
-                        xj = ti.Vector.zero(self._real, self._dim)
-                        for k in ti.static(range(self._dim)):
-                            xj[k] = lanes[k][t]
-                        dx = xi - xj
+                        dx = xi - self.lane_position(lanes, t)
                         c = self.coulomb_coefficient(dx.dot(dx), kq * p.lane_q[t], eps)
                         a += c * dx  # lane_add's term, the same bits (see there)
                     f += a
@@ -226,9 +231,7 @@ class Magnetism(CoulombLaw):
                 while True:
                     for l in ti.static(range(LANES)):
                         t = g * LANES + l
-                        xj = ti.Vector.zero(self._real, self._dim)
-                        for k in ti.static(range(self._dim)):
-                            xj[k] = lanes[k][t]
+                        xj = self.lane_position(lanes, t)
                         # j == i needs no test: d = 0 there, and the law gives exactly zero at r = 0
                         dx = xi - xj
                         c = self.coulomb_coefficient(dx.dot(dx), kq * p.lane_q[t], eps)
