@@ -47,17 +47,13 @@ def amg_pack_type(dim: int, real):
                             mg_dense=ti.types.ndarray(real, 1))
 
 
-def amg_arrays(hierarchy: Hierarchy | None, dim: int, real) -> dict:
-    """The pack's arrays for ``hierarchy`` (``None``: a placeholder for kernels without the V-cycle)."""
+def amg_arrays(hierarchy: Hierarchy, dim: int, real) -> dict:
+    """The pack's arrays for ``hierarchy``."""
     vec, mat = ti.types.vector(dim, real), ti.types.matrix(dim, dim, real)
-    if hierarchy is None:
-        ints = np.zeros(HEADER, np.int32)
-        nodes = blocks = dense = 1
-    else:
-        ints = np.concatenate([hierarchy.meta, hierarchy.ints + 0]).astype(np.int32)
-        nodes, blocks = hierarchy.total_nodes, hierarchy.total_blocks
-        size = dim * hierarchy.sizes[-1]
-        dense = size * size + size  # the factor, then the coarse right-hand side and solution
+    ints = np.concatenate([hierarchy.meta, hierarchy.ints]).astype(np.int32)
+    nodes, blocks = hierarchy.total_nodes, hierarchy.total_blocks
+    size = dim * hierarchy.sizes[-1]
+    dense = size * size + size  # the factor, then the coarse right-hand side and solution
     arrays = {"mg_int": ti.ndarray(ti.i32, len(ints)), "mg_blk": ti.ndarray(mat, blocks),
               "mg_dinv": ti.ndarray(mat, nodes), "mg_vec": ti.ndarray(vec, (3, nodes)),
               "mg_dense": ti.ndarray(real, dense)}

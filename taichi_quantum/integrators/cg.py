@@ -211,18 +211,19 @@ class ImplicitSolver:
         raising = int(self._on_failure == "raise")
         kern.start_batch(c)
         if serial:
-            kern.run_serial(d, c, m, n, h, h * h, ctx.damp, ticks, self._tolerance, self._max_iterations, raising)
+            packs = (d, c, m) if multigrid else (d, c)
+            kern.run_serial(*packs, n, h, h * h, ctx.damp, ticks, self._tolerance, self._max_iterations, raising)
             stats = self._stats.to_numpy()
         else:
-            stats = self._parallel_batch(kern, d, c, m, ctx, ticks, raising)
+            stats = self._parallel_batch(kern, d, c, ctx, ticks, raising)
         return self._report(stats, ctx.tick)
 
     def _multigrid(self, stages, n: int, serial: bool, h: float):
         """The V-cycle's pack for this world and whether it applies to this batch of ``h`` ticks.
         It can apply to a serial solve of more than ``amg.COARSE_NODES`` particles with springs
         between them (up to ``amg.MAX_COUPLED`` spring generators); ``"auto"`` then also asks for
-        z > ``AUTO_Z``. The hierarchy is built once per stages and particle count; elsewhere the
-        pack is a placeholder and CG uses block Jacobi."""
+        z > ``AUTO_Z``. The hierarchy is built once per stages and particle count; elsewhere there
+        is no pack (None) and CG uses block Jacobi."""
         cached = self._hierarchy
         if cached is None or cached[0] is not stages or cached[1] != n:
             coupled = [g.coupling() for g in stages.generators if hasattr(g, "coupling")]
@@ -239,23 +240,22 @@ class ImplicitSolver:
             omega2 = sum(g.max_frequency_squared(inv_mass) for g in stages.generators
                          if hasattr(g, "jacobian_apply"))
             on = h * math.sqrt(omega2) > AUTO_Z
-        if on not in self._packs:
+        if on and not self._packs:
             state = stages.state
-            arrays = amg_arrays(hierarchy if on else None, state.dim, state.real)
-            self._packs[on] = amg_pack_type(state.dim, state.real)(**arrays)
+            self._packs[on] = amg_pack_type(state.dim, state.real)(**amg_arrays(hierarchy, state.dim, state.real))
         self._multigrid_on = on
-        return self._packs[on], on
+        return self._packs.get(on), on
 
-    def _parallel_batch(self, kern, d, c, m, ctx, ticks: int, raising: int):
+    def _parallel_batch(self, kern, d, c, ctx, ticks: int, raising: int):
         """One launch per stage; the convergence flag is read back after a chunk of iterations (the
         last tick's count, doubling while more are due; iterations past convergence are no-ops)."""
         n, h, tol, cap = ctx.n, ctx.dt, self._tolerance, self._max_iterations
         for tick in range(ticks):
-            kern.setup_kernel(d, c, m, n, h, tol)
+            kern.setup_kernel(d, c, n, h, tol)
             stats, launched, chunk = self._stats.to_numpy(), 0, max(1, self.iterations)
             while not stats[DONE] and launched < cap:
                 for _ in range(min(chunk, cap - launched)):
-                    kern.iterate_kernel(d, c, m, n, h * h, tol, cap)
+                    kern.iterate_kernel(d, c, n, h * h, tol, cap)
                 launched += min(chunk, cap - launched)
                 chunk *= 2
                 stats = self._stats.to_numpy()

@@ -333,6 +333,25 @@ class CGKernels:
             c.cg_stats[STOP_TICK] = tick
         return stop
 
+    @ti.func
+    def serial_batch(self, d: ti.template(), c: ti.template(), mgp: ti.template(), n, h, h2, damp, ticks, tol,
+                     max_iterations, raise_on_failure):
+        """A batch of implicit ticks on one thread (``mgp``: the V-cycle's pack, or 0 without it)."""
+        ti.loop_config(serialize=True)
+        for tick in range(ticks):
+            if c.cg_stats[STOP] == STOP_NONE:
+                self.setup(d, c, mgp, n, h)
+                self.begin(c, n, tol)
+                while c.cg_stats[DONE] == 0:
+                    if ti.static(self.has_mg):
+                        self.iterate_multigrid(d, c, mgp, n, h2)
+                    else:
+                        self.iterate(d, c, n, h2, self.always)
+                    self.after_iteration(c, tol, max_iterations)
+                if self.end(d, c, n, h, damp, tol, raise_on_failure, tick) == STOP_NONE:
+                    self.apply(d, c, n, h, damp, self.always)
+                    c.cg_stats[TICKS_DONE] += 1.0
+
     # -- kernels -------------------------------------------------------------------------------------
     def _build(self, Pack, Scratch, Amg) -> None:
         # closures, so that the annotations are this structure's pack types
@@ -343,31 +362,24 @@ class CGKernels:
             for k in range(c.cg_stats.shape[0]):
                 c.cg_stats[k] = 0.0
 
-        @ti.kernel
-        def run_serial(d: Pack, c: Scratch, mgp: Amg, n: ti.i32, h: float, h2: float, damp: float, ticks: ti.i32,
-                       tol: float, max_iterations: ti.i32, raise_on_failure: ti.i32):
-            ti.loop_config(serialize=True)
-            for tick in range(ticks):
-                if c.cg_stats[STOP] == STOP_NONE:
-                    cg.setup(d, c, mgp, n, h)
-                    cg.begin(c, n, tol)
-                    while c.cg_stats[DONE] == 0:
-                        if ti.static(cg.has_mg):
-                            cg.iterate_multigrid(d, c, mgp, n, h2)
-                        else:
-                            cg.iterate(d, c, n, h2, cg.always)
-                        cg.after_iteration(c, tol, max_iterations)
-                    if cg.end(d, c, n, h, damp, tol, raise_on_failure, tick) == STOP_NONE:
-                        cg.apply(d, c, n, h, damp, cg.always)
-                        c.cg_stats[TICKS_DONE] += 1.0
+        if cg.has_mg:
+            @ti.kernel
+            def run_serial(d: Pack, c: Scratch, mgp: Amg, n: ti.i32, h: float, h2: float, damp: float,
+                           ticks: ti.i32, tol: float, max_iterations: ti.i32, raise_on_failure: ti.i32):
+                cg.serial_batch(d, c, mgp, n, h, h2, damp, ticks, tol, max_iterations, raise_on_failure)
+        else:  # no V-cycle pack: Taichi counts its arrays against the 64 kernel arguments
+            @ti.kernel
+            def run_serial(d: Pack, c: Scratch, n: ti.i32, h: float, h2: float, damp: float, ticks: ti.i32,
+                           tol: float, max_iterations: ti.i32, raise_on_failure: ti.i32):
+                cg.serial_batch(d, c, 0, n, h, h2, damp, ticks, tol, max_iterations, raise_on_failure)
 
         @ti.kernel
-        def setup(d: Pack, c: Scratch, mgp: Amg, n: ti.i32, h: float, tol: float):
-            cg.setup(d, c, mgp, n, h)
+        def setup(d: Pack, c: Scratch, n: ti.i32, h: float, tol: float):
+            cg.setup(d, c, 0, n, h)
             cg.begin(c, n, tol)
 
         @ti.kernel
-        def iterate(d: Pack, c: Scratch, mgp: Amg, n: ti.i32, h2: float, tol: float, max_iterations: ti.i32):
+        def iterate(d: Pack, c: Scratch, n: ti.i32, h2: float, tol: float, max_iterations: ti.i32):
             cg.iterate(d, c, n, h2, cg.not_done)
             cg.after_iteration(c, tol, max_iterations)
 
