@@ -11,6 +11,8 @@ In one run it measures, side by side on the same machine:
 * implicit Euler's cost per tick against stiffness and size (``implicit``,
   :mod:`~taichi_quantum.bench.implicit`: hanging sheets at k/m 1e4 and 1e8, the 256-oscillator bank
   against rk4),
+* the Coulomb tree (``charges-tree``, :mod:`~taichi_quantum.bench.charges_tree`): ns per particle per
+  force evaluation at 16,384, 65,536 and 262,144 charges at the charges scene's theta, all pairs beside,
 * what a world costs before its physics (``compile``, :mod:`~taichi_quantum.bench.compile`): the
   first world, a second world of the same structure, and an integrator switch back, in a new
   process with an empty and then a filled disk cache,
@@ -40,13 +42,15 @@ from taichi_quantum.progress import Progress
 from .doc import FOUNTAIN_BYTES, markdown, targets, targets_markdown, write_doc
 from .compile import bench_compile
 from .implicit import bench_implicit
+from .charges_tree import bench_tree, tree_targets
 from .harness import BENCH_INTEGRATORS, Result, Timer, add_run_flags, bench_triad, load_average
 from .workloads import PAIR_WORKLOADS, bench_overhead, bench_pair, bench_small, kernel_profile
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "benchmarks.md"
 SCENE_WORKLOADS = ("scenes", "startup")  # rows measured by python -m scenes.bench
-WORKLOADS = ("triad", "fountain", "springs", "charges", "small", "overhead", "compile", "implicit") + SCENE_WORKLOADS
+WORKLOADS = ("triad", "fountain", "springs", "charges", "small", "overhead", "compile", "implicit",
+             "charges-tree") + SCENE_WORKLOADS
 
 
 def scene_rows(args, emit) -> None:
@@ -125,7 +129,7 @@ def main(argv=None) -> int:
                 print(json.dumps(asdict(r)), flush=True)
 
     steps = (["triad"] if "triad" in args.workloads else []) + [n for n in PAIR_WORKLOADS if n in args.workloads]
-    steps += [n for n in ("small", "overhead", "compile", "implicit") if n in args.workloads]
+    steps += [n for n in ("small", "overhead", "compile", "implicit", "charges-tree") if n in args.workloads]
     steps += ["scenes"] if set(SCENE_WORKLOADS) & set(args.workloads) else []
     with Progress(len(steps)) as progress:
         if "triad" in args.workloads:
@@ -153,10 +157,13 @@ def main(argv=None) -> int:
             emit(bench_implicit(max(3, args.repeats // 2)))
             tq.init(arch=args.arch, precision="f32", threads=args.threads, fast_math=args.fast_math)
             progress.advance("implicit")
+        if "charges-tree" in args.workloads:
+            emit(bench_tree(max(3, args.repeats // 2)))
+            progress.advance("charges-tree")
         if set(SCENE_WORKLOADS) & set(args.workloads):
             scene_rows(args, emit)
             progress.advance("scenes")
-    rows = targets(results)
+    rows = targets(results) + tree_targets(results)
     if not args.json:
         print(markdown(results))
         print(targets_markdown(rows))

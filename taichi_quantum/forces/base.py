@@ -24,7 +24,8 @@ call, all taking the pack ``d`` first; a generator reads its own arrays through
   only on the positions of row ``s``: a stage may gather at another velocity than row ``s``'s (the
   kicks' extrapolated or iterated velocities), and a fused loop (no coupled generator) never calls it.
 * ``potential(d, i)``: particle ``i``'s share of the generator's potential energy at row 0 (a pair
-  energy is split half to each end).
+  energy is split half to each end). ``prepare_potential(d, serial)`` runs before the energy loop
+  (by default nothing; ``Magnetism`` with ``theta > 0`` builds its tree there).
 * springs only: ``prepare_jacobian(d, s, serial)`` (each spring's clamped force Jacobian, once per
   implicit tick), then ``jacobian_apply(d, i, dx, s)`` and ``jacobian_diagonal(d, i, s)``, that
   Jacobian applied to a displacement array and its diagonal block, gathered the same way; the
@@ -299,6 +300,12 @@ class ForceGenerator:
     def prepare(self, d: ti.template(), s, serial: ti.template()):
         """Evaluate what the entries share at stage row ``s`` (nothing here; see the module docstring).
         ``serial``: run the loop on the launching thread (``Stages.serial``)."""
+        pass
+
+    @ti.func
+    def prepare_potential(self, d: ti.template(), serial: ti.template()):
+        """Evaluate what the entries' ``potential`` shares at row 0, before the energy loop (nothing
+        here)."""
         pass
 
     @ti.func

@@ -8,6 +8,7 @@ import taichi as ti
 
 from .. import _checks
 from .base import ForceGenerator, Parameter, real, same_shape
+from .tree import CoulombTree
 
 #: Lanes of the all-pairs gather (a constant, never the machine's vector width): lane ``l`` sums the
 #: members ``t = l, l + LANES, l + 2 LANES ...`` in that order, and the lanes are added in lane order
@@ -87,17 +88,25 @@ class CoulombLaw(ForceGenerator):
 
 
 @ti.data_oriented
-class Magnetism(CoulombLaw):
+class Magnetism(CoulombLaw, CoulombTree):
     """Pairwise softened Coulomb force between every two particles of ``ids`` (charges are the
-    particles' own). k (N m^2/C^2) >= 0, eps (m^2) >= 0. Cost O(M^2) per evaluation."""
+    particles' own). k (N m^2/C^2) >= 0, eps (m^2) >= 0. ``theta = 0``: the exact sum over all
+    pairs, O(M^2) per evaluation; ``theta > 0``: a Barnes-Hut tree rebuilt at every evaluation
+    (``forces/tree.py``), O(M log M), its error set by theta (docs/theory.md#the-coulomb-tree)."""
 
     coupled = True
-    snapshot_fields = (("ids", "ids"), ("k", "scalar"), ("eps", "scalar"))
+    snapshot_fields = (("ids", "ids"), ("k", "scalar"), ("eps", "scalar"), ("theta", "scalar"))
+    theta = Parameter(real(0.0), "_write_theta",
+                      "Opening angle of the tree (>= 0): 0 sums all pairs exactly; theta > 0 (with more "
+                      "than tree.EXACT_MAX = 128 members) expands a node of radius b (about its centre, "
+                      "to third order) when b < theta r for every member of a walking group at distance "
+                      "r, and gives the energy from the tree too. The implicit solver's explicit forces "
+                      "(``force``) stay exact.")
 
-    def __init__(self, ids, k=1.0, eps=1e-3):
+    def __init__(self, ids, k=1.0, eps=1e-3, theta=0.0):
         super().__init__()
         self._ids = _checks.ids(ids)
-        self.k, self.eps = k, eps
+        self.k, self.eps, self.theta = k, eps, theta
         # ids first..first+M-1 in order (the usual case): the gather reads x[first + t] directly,
         # a unit-stride loop the compiler vectorises, instead of going through ``members``.
         first = int(self._ids[0]) if len(self._ids) else 0
@@ -125,6 +134,7 @@ class Magnetism(CoulombLaw):
             self._array(name, lanes)
         self._array("lane_q", lanes)
         self._declare_law()
+        self._declare_tree(capacity, dim)
 
     def _upload(self):
         self._upload_members()
@@ -133,6 +143,7 @@ class Magnetism(CoulombLaw):
         for name in LANE_AXES[:self._dim] + ("lane_q",):
             self._write(name, [])  # the padding: charge 0 at the origin (prepare fills the rest)
         self._write_law()
+        self._upload_tree()
 
     @ti.func
     def member_id(self, p: ti.template(), t):
@@ -158,6 +169,16 @@ class Magnetism(CoulombLaw):
             for k in ti.static(range(self._dim)):
                 lanes[k][t] = xj[k]
             p.lane_q[t] = d.charge[j]
+        if ti.static(not serial):  # a serial world has at most tree.EXACT_MAX members: no tree
+            self.build_tree(d, s, serial)  # theta > 0 only (each of its loops is empty at theta = 0)
+            self.tree_walk(d, serial, False)
+
+    @ti.func
+    def prepare_potential(self, d: ti.template(), serial: ti.template()):
+        """theta > 0: the tree of row 0 and the potential walk, for ``potential``."""
+        if ti.static(not serial):
+            self.build_tree(d, 0, serial)
+            self.tree_walk(d, serial, True)
 
     def lane_arrays(self, p):
         """The per-coordinate position arrays of the view ``p`` (Python scope, under ``ti.static``)."""
@@ -190,11 +211,14 @@ class Magnetism(CoulombLaw):
         """The all-pairs gather from the arrays ``prepare(s)`` filled: a run-time loop over groups
         of ``LANES`` members, unrolled over the lanes (``ti.static``), each lane its own accumulator.
         The lanes are independent chains over consecutive members, which the vectoriser packs
-        into vector instructions with no reassociation (exact math keeps its bits)."""
+        into vector instructions with no reassociation (exact math keeps its bits). theta > 0:
+        the force of the tree walk that ``prepare(s)`` ran."""
         p = ti.static(self.view(d))
         lanes = ti.static(self.lane_arrays(p))
         f = ti.Vector.zero(self._real, self._dim)
-        if p.member[i]:
+        if self.tree_on(d, i):
+            f = self.tree_force(d, i)
+        elif p.member[i]:
             kq = p.k[0] * d.charge[i]
             eps = p.eps[0]
             acc = ti.Matrix.zero(self._real, self._dim, LANES)
@@ -250,9 +274,12 @@ class Magnetism(CoulombLaw):
 
     @ti.func
     def potential(self, d: ti.template(), i):
+        """The exact pair sum; theta > 0: the tree's (``prepare_potential`` ran)."""
         p = ti.static(self.view(d))
         u = ti.cast(0.0, self._real)
-        if p.member[i]:
+        if self.tree_on(d, i):
+            u = self.tree_potential(d, i)
+        elif p.member[i]:
             kq = p.k[0] * d.charge[i]
             for t in range(p.members.shape[0]):
                 j = p.members[t]

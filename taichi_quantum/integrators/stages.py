@@ -236,6 +236,8 @@ class StageCode:
 
         @ti.kernel
         def energy(d: Pack, n: ti.i32, lead: float):
+            for gen in ti.static(code.generators):
+                gen.prepare_potential(d, code.serial)
             ti.loop_config(serialize=code.serial)
             for i in range(n):
                 ek = ti.cast(0.0, code.real)
