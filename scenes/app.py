@@ -98,6 +98,7 @@ class Scene:
     exploded_views = EXPLODED_VIEWS  # see explosion_check; the painter keeps the last frame within it
     reset_requested = False  # set by ``handle`` to have the app reset (clearing a divergence alert)
     script: dict = {}  # default scripted input of headless runs (pointer: fractions of ``content``)
+    flags: tuple = ()  # the scene's own command-line flags, (flag, add_argument keywords); values in Options.extra
 
     def __init__(self, options: Options):
         self.options = options

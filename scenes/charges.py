@@ -4,21 +4,42 @@ that the user charges positive (left button, +), negative (right button, -) or u
 button, 0). Damping lets the system settle; walls at the border of a square box keep the particles
 in view (the box stays put when the window is resized or the HUD moves).
 
-The HUD's energy sums all pairs, which costs far more than a tick (the world's ``energy()`` took
-2.2 s at 8,000 charges, a tick 45 ms): :class:`PairEnergy` measures it a share of the pairs per
-frame from a snapshot of the state, so no frame stalls, and the HUD says how old it is.
+The pairs are summed by ``Magnetism``'s Coulomb tree at ``--theta`` (default ``SCENE_THETA`` = 0.3,
+an RMS force error of at most 1e-3, docs/theory.md#the-coulomb-tree; the HUD's slider sets it, 0 is
+the exact sum over all pairs). The HUD's energy is then the world's ``energy()``, from the same tree
+(about one force evaluation). At theta = 0 it sums all pairs, which costs far more than a tick (2.2 s
+at 8,000 charges, a tick 45 ms): :class:`PairEnergy` then measures it a share of the pairs per frame
+from a snapshot of the state, so no frame stalls, and the HUD says how old it is.
 """
+import argparse
 import math
+import time
 
 import numpy as np
 import taichi as ti
 
 import taichi_quantum as tq
+from taichi_quantum.forces.tree import EXACT_MAX, SCENE_THETA
 
 from .app import Scene, step_damping
 from .cli import main
 from .pacing import ChunkedEnergy
 from .render import Painter
+
+#: The largest theta of ``--theta`` and the HUD's slider: at 1 the RMS force error is already 1-40 %
+#: (docs/theory.md#the-coulomb-tree); beyond, the tree's forces are no longer the scene's physics.
+THETA_MAX = 1.0
+
+
+def theta_flag(text: str) -> float:
+    """``--theta``: a number in [0, THETA_MAX]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, e.g. {SCENE_THETA}, got {text!r}") from None
+    if not math.isfinite(value) or not 0 <= value <= THETA_MAX:
+        raise argparse.ArgumentTypeError(f"must be in [0, {THETA_MAX:g}] (0: the exact sum), got {text}")
+    return value
 
 
 @ti.kernel
@@ -44,12 +65,56 @@ def _pair_rows(x: ti.types.ndarray(dtype=ti.f64, ndim=2), q: ti.types.ndarray(dt
 
 
 class PairEnergy(ChunkedEnergy):
-    """The charges' energy spread over frames (see :class:`~scenes.pacing.ChunkedEnergy`): kinetic,
-    the pointer's and gravity's potential at the snapshot, the pairs' a share of rows per frame."""
+    """The charges' energy: kinetic, the pointer's and gravity's potential at a snapshot of the
+    state, and the pairs'. With the tree on (``Charges.tree_on``) the pairs' is the tree's, from the
+    scene's energy twin (a world of the same charges at the snapshot's positions, ``Charges.twin``):
+    one of ``parts`` shares of its potential walk per frame in a window (``potential_share``; the
+    shares together give the one-call tree energy, bit for bit), a new snapshot at most every
+    ``TREE_EVERY_S``; off screen all shares, on each written frame. At theta = 0 the exact sum, a
+    share of rows per frame (see :class:`~scenes.pacing.ChunkedEnergy`)."""
+
+    TREE_EVERY_S = 1.0
+    TREE_SHARE_MEMBERS = 5000  # members per share of the tree's potential walk (about 20 ms each here)
 
     def __init__(self, scene):
         super().__init__()
         self.scene = scene
+        self._tree = None  # (shares done, shares, snapshot tick_time, snapshot clock, pair potential)
+
+    def update(self, world, written: bool, offscreen: bool) -> bool:
+        if not self.scene.tree_on:
+            self._tree = None  # a tree measurement under way when theta went to 0
+            return super().update(world, written, offscreen)
+        self._pending = None  # an exact measurement under way when theta was raised
+        now = time.perf_counter()
+        if self._tree is None:
+            if (not written) if offscreen else (self.wall is not None and now - self.wall < self.TREE_EVERY_S):
+                return False
+            self.snapshot(world)
+            twin, _ = self.scene.twin()
+            twin.respawn(np.arange(len(self._x)), self._x, np.zeros_like(self._x))
+            self._tree = (0, -(-len(self._x) // self.TREE_SHARE_MEMBERS), world.tick_time, now, 0.0)
+        done, parts, at, wall, pairs = self._tree
+        twin, gen = self.scene.twin()
+        gen.theta = self.scene.pairs.theta
+        start = time.perf_counter()
+        for part in range(done, parts if offscreen else done + 1):
+            gen.potential_share(part, parts)
+            pairs = twin.energy()["potential"]
+            done = part + 1
+        self.cost_s = time.perf_counter() - start
+        if done < parts:
+            self._tree = (done, parts, at, wall, pairs)
+            return False
+        self._tree = None
+        kinetic, potential = self._fixed
+        self.value = {"kinetic": kinetic, "potential": potential + pairs, "total": kinetic + potential + pairs}
+        self.at, self.wall = at, wall
+        return True
+
+    def forget(self) -> None:
+        super().forget()
+        self._tree = None
 
     def snapshot(self, world) -> int:
         x, v, m, q = world.positions(), world.velocities(), world.masses(), world.charges()
@@ -99,6 +164,9 @@ class Charges(Scene):
         ("w", "walls at the box's border on / off"),
         ("left / right or , / .", "damping: keep less / more velocity per second"),
     )
+    flags = (("--theta", dict(type=theta_flag, metavar="T", default=SCENE_THETA,
+                              help=f"opening angle of the charges' Coulomb tree, 0..{THETA_MAX:g} (default {SCENE_THETA}: "
+                                   "RMS force error <= 1e-3; 0: the exact sum over all pairs)")),)
     default_integrator = "semi_implicit_euler"
     default_particles = 2000
     particles_help = "number of charged particles, half of each sign"
@@ -130,7 +198,8 @@ class Charges(Scene):
         self.x0 = (low + high) / 2 + self.rng.uniform(-0.9, 0.9, (n, 2)) * (high - low) / 2
         self.q = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
         self.ids = self.world.add_particles(self.x0, charges=self.q)
-        self.pairs = self.world.add(tq.Magnetism(self.ids, k=self.k_pair, eps=self.eps_pair))
+        theta = self.options.extra.get("theta", SCENE_THETA)
+        self.pairs = self.world.add(tq.Magnetism(self.ids, k=self.k_pair, eps=self.eps_pair, theta=theta))
         self.pointer = self.world.add(tq.FixedMagnetism(self.ids, position=self.content[0], charge=0.0,
                                                         k=self.k_pointer, eps=self.eps_pointer))
         self.painter = Painter(n, palette=[(1.0, 0.42, 0.25), (0.3, 0.7, 1.0)], kinds=np.where(self.q > 0, 0, 1))
@@ -139,6 +208,7 @@ class Charges(Scene):
         self.strength = self.default_pointer_charge
         self.sign = 0  # pointer charge = sign * strength
         self.walls = True
+        self._twin = None  # see twin()
 
     def reset(self) -> None:
         self.world.respawn(self.ids, self.x0, np.zeros_like(self.x0))
@@ -161,6 +231,11 @@ class Charges(Scene):
                 self.walls = not self.walls
             elif key in ("left", ",", "right", "."):
                 self.world.damping = step_damping(self.world.damping, -1 if key in ("left", ",") else 1)
+
+    @property
+    def tree_on(self) -> bool:
+        """Whether the tree sums the pairs (theta > 0 and more than EXACT_MAX charges)."""
+        return self.pairs.theta > 0 and len(self.ids) > EXACT_MAX
 
     def after_simulate(self) -> None:
         if self.walls:
@@ -216,8 +291,9 @@ class Charges(Scene):
         lines = [f"pointer charge {self.pointer_label()}", "orange +1 C, blue -1 C"]
         if compact:
             return lines
+        pairs = f"pairs: tree, theta {self.pairs.theta:.2f}" if self.tree_on else "pairs: exact sum"
         return lines + [f"damping {self.world.damping:.2f}: velocity kept per second",
-                        f"walls {'on' if self.walls else 'off'}"]
+                        f"walls {'on' if self.walls else 'off'}", pairs]
 
     def widgets(self, ui) -> None:
         strength = ui.slider_float("pointer |q|", self.strength, 0.0, 100.0, short="|q|")
@@ -227,19 +303,37 @@ class Charges(Scene):
         damping = round(ui.slider_float("damping kept/s", self.world.damping, 0.0, 1.0, short="damping"), 3)
         if damping != round(self.world.damping, 3):  # the slider's ends are exactly 0 and 1
             self.world.damping = damping
+        theta = round(ui.slider_float("tree theta (0 exact)", self.pairs.theta, 0.0, THETA_MAX, short="theta"), 2)
+        if theta != round(self.pairs.theta, 2):  # an array write: nothing recompiles
+            self.pairs.theta = theta
         self.walls = ui.checkbox("walls (w)", self.walls)
         for label, sign in (("pointer + (LMB)", 1), ("pointer - (RMB)", -1), ("uncharge (MMB)", 0)):
             if ui.button(label, rare=sign != 0):  # small windows fold + and - (the mouse buttons do them)
                 self.set_sign(sign)
 
+    def twin(self) -> tuple:
+        """(world, its Magnetism): the HUD's energy twin, the charges alone under the scene's pair
+        law (made at its first use, closed with the scene). ``PairEnergy`` respawns it at each
+        snapshot and spreads its tree energy over frames, while this world ticks on."""
+        if self._twin is None:
+            world = tq.World(capacity=len(self.ids), dim=2, integrator="semi_implicit_euler", gravity_enabled=False,
+                             check_every=0)
+            ids = world.add_particles(self.x0, charges=self.q)
+            self._twin = (world, world.add(tq.Magnetism(ids, k=self.k_pair, eps=self.eps_pair,
+                                                        theta=self.pairs.theta)))
+        return self._twin
+
     def close(self) -> None:
         super().close()
         self.outline.destroy()
+        if self._twin is not None:
+            self._twin[0].close()
 
     def stats(self) -> dict:
         p = self.pointer.position
         return {"pointer_x": round(float(p[0]), 5), "pointer_y": round(float(p[1]), 5),
-                "pointer_charge": self.pointer.charge, "damping": self.world.damping, "walls": int(self.walls)}
+                "pointer_charge": self.pointer.charge, "damping": self.world.damping, "walls": int(self.walls),
+                "theta": self.pairs.theta}
 
 
 if __name__ == "__main__":

@@ -93,6 +93,9 @@ def build_parser(scene_cls) -> argparse.ArgumentParser:
     p.add_argument("--no-hud", action="store_true", help="start with the HUD hidden (key h)")
     p.add_argument("--log", default=None, metavar="FILE", help="also write the per-frame stats CSV to this file (window too)")
     p.add_argument("--threads", type=positive_int, metavar="N", default=None, help="CPU threads for Taichi (default: all)")
+    for flag, settings in scene_cls.flags:
+        p.add_argument(flag, **settings)
+    p.set_defaults(scene_flags=tuple(flag.lstrip("-").replace("-", "_") for flag, _ in scene_cls.flags))
     return p
 
 
@@ -132,7 +135,7 @@ def parse_args(scene_cls, argv=None) -> argparse.Namespace:
 
 def options_from(args) -> Options:
     return Options(particles=args.particles, integrator=args.integrator, delta=args.delta, seed=args.seed,
-                   size=args.size)
+                   size=args.size, extra={name: getattr(args, name) for name in args.scene_flags})
 
 
 def script_from(args, scene_cls) -> ScriptedInput | None:

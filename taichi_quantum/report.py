@@ -1,6 +1,6 @@
 """``python -m taichi_quantum.report [--quick] [--out DIR] [--long-ticks N]``: run the studies and
-write ``work_precision.csv``, ``tick_loop.csv``, ``orders.csv``, ``stability.csv``, ``stiffness.csv``,
-``extreme.csv``, ``long_run.csv``, the PNG plots and ``report.md`` into DIR (default ``docs/report``).
+write ``work_precision.csv``, ``tick_loop.csv``, ``orders.csv``, ``tree_error.csv``, ``stability.csv``,
+``stiffness.csv``, ``extreme.csv``, ``long_run.csv``, the PNG plots and ``report.md`` into DIR (default ``docs/report``).
 
 ``--quick`` is the CI size (under a minute); the committed report is the full size (under 10
 minutes on 2 cores). The study code is the same in both; see :mod:`taichi_quantum.studies`. Each
@@ -23,6 +23,7 @@ from taichi_quantum.studies import FULL, QUICK, plots
 from taichi_quantum.studies.accuracy import fastest, fit_orders, run_problem
 from taichi_quantum.studies.extreme import CASES, extreme_study, long_run_study
 from taichi_quantum.studies.problems import all_problems, exact_problems
+from taichi_quantum.studies.tree_error import tree_error_study
 from taichi_quantum.progress import Progress
 from taichi_quantum.studies.stability import (amplification_study, damped_eigenvalues, stability_regions,
                                               stiffness_study)
@@ -73,7 +74,7 @@ def run(cfg, out: Path, long_ticks: int, long_seconds: float, command: str = "")
     n_int = len(integrators)
     cases = [c for c in CASES if cfg.extreme_cases is None or c.key in cfg.extreme_cases]
     total = ((len(problems) + len(large) + len(cfg.f32_problems)) * n_int * cfg.levels + 3 * n_int
-             + len(cases) * len(extreme_names))
+             + len(cases) * len(extreme_names) + len(cfg.tree_cases) * (1 + len(cfg.tree_thetas)))
 
     sections = {}
     clock = time.perf_counter()
@@ -98,6 +99,8 @@ def run(cfg, out: Path, long_ticks: int, long_seconds: float, command: str = "")
             rows += got
             loops += loop
             lap(f"work-precision {problem.name} ({len(problem.x0):,})")
+        tree = tree_error_study(cfg, progress)
+        lap("tree error")
         amp = amplification_study(integrators, cfg, progress)
         lap("amplification")
         stiff, network = stiffness_study(integrators, cfg, progress)
@@ -118,7 +121,7 @@ def run(cfg, out: Path, long_ticks: int, long_seconds: float, command: str = "")
     orders = fit_orders(rows, problems)
 
     results = {"cfg": cfg, "problems": problems, "large": large, "integrators": integrators, "rows": rows,
-               "loops": loops, "orders": orders, "fastest": fastest(rows), "amplification": amp,
+               "loops": loops, "orders": orders, "tree": tree, "fastest": fastest(rows), "amplification": amp,
                "stiffness": stiff, "network": network, "extreme": extreme, "cases": cases, "sections": sections,
                "long": long_summary, "long_series": long_series, "long_ticks": long_ticks,
                "long_seconds": long_seconds, "regions": regions, "command": command,
@@ -134,6 +137,7 @@ def write_outputs(res: dict, out: Path) -> None:
     write_csv(out / "work_precision.csv", res["rows"])
     write_csv(out / "tick_loop.csv", res["loops"])
     write_csv(out / "orders.csv", res["orders"])
+    write_csv(out / "tree_error.csv", res["tree"])
     write_csv(out / "stability.csv", res["amplification"])
     write_csv(out / "stiffness.csv", res["stiffness"])
     write_csv(out / "extreme.csv", res["extreme"])
@@ -141,6 +145,7 @@ def write_outputs(res: dict, out: Path) -> None:
     for problem in res["problems"]:
         fitted = {(o["size"], o["integrator"]): o["fitted"] for o in res["orders"] if o["problem"] == problem.name}
         plots.work_precision(res["rows"], problem.name, problem.title, fitted, out / f"work_precision_{problem.name}.png")
+    plots.tree_error(res["tree"], out / "tree_error.png")
     plots.amplification(res["amplification"], out / "stability.png")
     damped = {z: damped_eigenvalues(DAMPED_ZETA, [z]) for z in DAMPED_Z}
     plots.stability_regions(res["regions"], DAMPED_ZETA, damped, out / "stability_regions.png")

@@ -470,12 +470,12 @@ def test_esc_closes_within_half_a_second(display, tmp_path, name):
 
 
 def test_an_overloaded_scene_keeps_reading_input(display, tmp_path):
-    """8,000 charges: a tick costs tens of ms (hundreds on a loaded machine), so twelve a frame
+    """8,000 charges summed exactly (theta 0): a tick costs tens of ms (hundreds on a loaded machine), so twelve a frame
     took seconds; a frame now runs the ticks that fit its 80 ms budget (one at least, the rest
     dropped and counted), so input is read every frame and esc acts within a frame."""
     from scenes.pacing import FRAME_BUDGET_S
 
-    win = Window(display, tmp_path, "charges", "--particles", "8000")
+    win = Window(display, tmp_path, "charges", "--particles", "8000", "--theta", "0")  # the exact sum: overloaded
     renderer_or_skip(win, "ggui")
     rows = win.wait_rows(25, timeout=180)[10:]
     gone, _ = esc_times(win)
@@ -496,6 +496,28 @@ def test_an_overloaded_scene_keeps_reading_input(display, tmp_path):
     walls = sorted(float(r["wall_ms"]) for r in rows)
     assert walls[len(walls) // 2] / 1e3 <= max(FRAME_BUDGET_S, tick) + 0.15, "frames longer than a tick needs"
     assert gone is not None and gone < 0.5 + walls[-1] / 1e3  # esc is read at the next frame, at most one frame late
+
+
+def test_20000_charges_in_a_window_use_the_tree_and_never_stall(display, tmp_path):
+    """20,000 charges at the scene's default theta (the Coulomb tree) in a real window: the log's
+    rows say the tree's theta, the HUD's energy (the tree's, 2-3 force evaluations) is measured in
+    frames of the run and no frame's CPU time is over 2.5x the median (CPU time: other programs on
+    a loaded machine stretch the wall time, not this), and the HUD's frames/s are the frames drawn.
+    Real time at 20,000 is issue 20's target, not asserted: on the 2-core test machine a frame
+    simulates about 0.2 of its wall time (docs/benchmarks.md)."""
+    from scenes.charges import SCENE_THETA
+
+    win = Window(display, tmp_path, "charges", "--particles", "20000")
+    renderer_or_skip(win, "ggui")
+    rows = win.wait_rows(200, timeout=300)[10:]
+    gone, _ = esc_times(win)
+    assert win.proc.returncode == 0 and gone is not None
+    assert all(float(r["theta"]) == SCENE_THETA for r in rows)
+    assert any(float(r["energy_ms"]) > 0 for r in rows), "no energy measured in the run"
+    cpu = np.array([float(r["cpu_ms"]) for r in rows])
+    assert cpu.max() <= 2.5 * np.median(cpu), f"frame {int(cpu.argmax())}: {cpu.max():.0f} ms, median {np.median(cpu):.0f} ms"
+    span = sum(float(r["wall_ms"]) for r in rows[-12:]) / 1e3  # the frames/s of the last frames, from the log
+    assert float(rows[-1]["fps"]) == pytest.approx(12 / span, rel=0.35)
 
 
 @pytest.mark.skipif(not shutil.which("import"), reason="needs ImageMagick's import (apt-get install imagemagick)")

@@ -20,6 +20,7 @@ import pytest
 
 from scenes import app, cli, pacing, panel, render
 from scenes.charges import Charges, PairEnergy
+from taichi_quantum.forces.tree import SCENE_THETA
 from scenes.fountain import Fountain
 from scenes.input import InputState
 from scenes.springs import DRAG_STIFFNESS, PIN_STIFFNESS, STIFFNESS, Springs
@@ -75,7 +76,8 @@ def test_the_windows_energy_share_never_stalls_a_frame():
     """In a window the charges' energy takes about 15 % of the 80 ms frame budget each frame (timed
     pairs), however many charges: at 4,000 (8 million pairs) the shares stay near that, and they
     add up to the world's energy of the snapshot."""
-    scene = Charges(app.Options(particles=4000, integrator="semi_implicit_euler", delta=1 / 60, size=(200, 150)))
+    scene = Charges(app.Options(particles=4000, integrator="semi_implicit_euler", delta=1 / 60, size=(200, 150),
+                                extra={"theta": 0.0}))  # the exact sum (the tree's energy is one evaluation)
     try:
         meter = scene.energy_meter()
         meter.update(scene.world, False, offscreen=True)  # compiles the pair kernel (a share of 1M pairs)
@@ -97,7 +99,8 @@ def test_the_windows_energy_share_never_stalls_a_frame():
 def test_pair_energy_is_the_worlds_energy():
     """The charges' own energy (kinetic, the pairs' and the pointer's softened Coulomb potential,
     gravity's) against the world's energy(), the pointer charged and gravity on, in three shares."""
-    scene = Charges(app.Options(particles=300, integrator="semi_implicit_euler", delta=1 / 60, size=(200, 150)))
+    scene = Charges(app.Options(particles=300, integrator="semi_implicit_euler", delta=1 / 60, size=(200, 150),
+                                extra={"theta": 0.0}))
     try:
         scene.set_sign(-1)
         scene.pointer.position = (0.3, -0.2)
@@ -391,3 +394,30 @@ def test_a_window_that_cannot_start_is_tried_again_then_explained(tmp_path):
     assert bad.returncode == 1 and "after 3 launches" in bad.stderr and "--renderer fallback" in bad.stderr
     fine = subprocess.run([sys.executable, str(script), "none"], capture_output=True, text=True, env=env, timeout=120)
     assert fine.returncode == 0 and fine.stderr == "" and "opened at launch 1" in fine.stdout  # a normal exit
+
+
+def test_the_tree_energy_is_spread_over_frames_and_is_the_worlds():
+    """With the tree on (the scene's default theta) the HUD's energy is the tree's, from the energy
+    twin: in a window one share of the potential walk a frame (here 4), and together the same bits
+    as one share (off screen: all at once), the world's energy() of the snapshot; back at theta = 0
+    the exact sum again, spread over frames."""
+    scene = Charges(app.Options(particles=4000, integrator="semi_implicit_euler", delta=1 / 60, size=(200, 150)))
+    try:
+        scene.set_sign(1)
+        scene.world.run(3)
+        meter = scene.energy_meter()
+        meter.TREE_SHARE_MEMBERS = 1000
+        assert scene.tree_on
+        assert [meter.update(scene.world, False, offscreen=False) for _ in range(4)] == [False] * 3 + [True]
+        want = scene.world.energy()
+        for key in ("kinetic", "potential", "total"):
+            assert meter.value[key] == pytest.approx(want[key], rel=1e-9)
+        spread = meter.value
+        meter.forget()
+        meter.TREE_SHARE_MEMBERS = 4000
+        assert meter.update(scene.world, True, offscreen=True) and meter.value == spread  # one share: the same bits
+        scene.pairs.theta = 0.0
+        meter.forget()
+        assert not meter.update(scene.world, False, offscreen=False) and meter.progress is not None  # the exact sum
+    finally:
+        scene.close()

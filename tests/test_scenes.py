@@ -19,7 +19,8 @@ from PIL import Image
 from rich.console import Console
 
 import taichi_quantum as tq
-from scenes import app, cli, clip, render, soak
+from taichi_quantum.forces.tree import SCENE_THETA
+from scenes import app, cli, clip, panel, render, soak
 from scenes.charges import Charges
 from scenes.fountain import Fountain
 from scenes.input import InputState, ScriptedInput, check_script
@@ -139,9 +140,9 @@ def check_stats(r, tmp_path, name, every):
     if SCENES[name].energy_meaningful:  # each row: the last energy measured and the state's time it measured
         assert float(rows[-1]["energy_t"]) == float(rows[-1]["tick_time"])  # measured on the last (written) frame
         assert float(rows[-1]["energy"]) == pytest.approx(r.scene.world.energy()["total"], rel=1e-9)
-        if name == "springs":  # the world's energy(), on the written frames only
+        if name == "springs" or getattr(r.scene, "tree_on", False):  # the world's energy() (the charges': the tree's), on the written frames only
             assert rows[-2]["energy_t"] == rows[0]["tick_time"]
-        else:  # the charges' pairs: a share a frame, here all of them each frame (150 charges)
+        else:  # the charges' exact pairs: a share a frame, here all of them each frame (150 charges)
             assert all(row["energy_t"] == row["tick_time"] for row in rows)
     summary = json.loads((tmp_path / f"{name}_summary.json").read_text())
     assert summary["frames"] == 6 and summary["particles"] == r.scene.world.count
@@ -517,3 +518,48 @@ def test_demo_on_a_bare_machine(tmp_path):
         assert json.loads((tmp_path / name / f"{name}_summary.json").read_text())["renderer"] == "fallback"
         assert (tmp_path / name / f"{name}_00000.png").exists()
     assert str(tmp_path) in r.stdout.splitlines()[-1]  # it says where the frames are
+
+
+# -- the charges' Coulomb tree (issue 20) ----------------------------------------------------------------
+def test_charges_theta_flag_reaches_the_scene_and_bad_values_are_refused(capsys):
+    assert cli.options_from(cli.parse_args(Charges, ["--offscreen"])).extra["theta"] == SCENE_THETA
+    assert cli.options_from(cli.parse_args(Charges, ["--offscreen", "--theta", "0.5"])).extra["theta"] == 0.5
+    for bad in ("-0.1", "nan", "inf", "1.5", "abc"):
+        with pytest.raises(SystemExit) as exit_info:
+            cli.parse_args(Charges, ["--theta", bad])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert exit_info.value.code == 2 and len(err) == 1 and "--theta" in err[0], (bad, err)
+
+
+class ThetaGui:
+    """A stand-in for GGUI's sub-window: the theta slider answers ``theta``, every other widget
+    keeps its value."""
+
+    def __init__(self, theta):
+        self.theta = theta
+
+    def slider_float(self, name, value, low, high):
+        return self.theta if "theta" in name else value
+
+    def checkbox(self, name, value):
+        return value
+
+    def button(self, name):
+        return False
+
+
+def test_charges_hud_slider_sets_theta():
+    """The HUD's theta slider switches the pairs between the tree and the exact sum (an array
+    write), and the HUD says which."""
+    scene = Charges(app.Options(particles=300, integrator="semi_implicit_euler", delta=1 / 60, size=(200, 150)))
+    try:
+        assert scene.pairs.theta == SCENE_THETA and scene.tree_on
+        assert f"pairs: tree, theta {SCENE_THETA:.2f}" in scene.hud()
+        scene.widgets(panel.PanelUI(ThetaGui(0.0), 350))
+        assert scene.pairs.theta == 0.0 and not scene.tree_on and "pairs: exact sum" in scene.hud()
+        scene.widgets(panel.PanelUI(ThetaGui(0.55), 350))
+        assert scene.pairs.theta == 0.55 and scene.tree_on
+        scene.world.run(2)
+        assert np.isfinite(scene.world.positions()).all()
+    finally:
+        scene.close()

@@ -200,6 +200,35 @@ def error_study(n: int = STUDY_SIZE, thetas=STUDY_THETAS, repeats: int = 3) -> l
     return rows
 
 
+def scene_errors(thetas=(SCENE_THETA, 0.5), marks=(0, 120, 600, 1800)) -> list:
+    """The tree's error on the charges scene's own states: its 20,000 charges uniform in its 1.8 m
+    square, its law and damping (0.3 of the velocity kept per second), ticks of 1/60 s with the tree
+    at SCENE_THETA (no walls, the pointer uncharged), measured after each of ``marks`` ticks against
+    theta = 0. Rows (ticks, theta, rms, max)."""
+    rng = np.random.default_rng(0)
+    x0 = rng.uniform(-0.5 * SCENE_SIDE, 0.5 * SCENE_SIDE, (SCENE_CHARGES, 2))
+    q = np.where(np.arange(SCENE_CHARGES) % 2 == 0, 1.0, -1.0)
+    world, gen = tree_world(x0, q, SCENE_THETA)
+    world.damping = 0.3
+    rows = []
+    with world:
+        for mark in marks:
+            if mark > world.ticks:
+                world.run(mark - world.ticks, 1 / 60)
+            x, v = world.positions(), world.velocities()
+            gen.theta = 0.0
+            exact = accelerations(world, x)
+            for theta in thetas:
+                gen.theta = theta
+                rms, worst = relative_errors(accelerations(world, x), exact)
+                rows.append((mark, theta, rms, worst))
+                print(f"  scene after {mark} ticks, theta {theta}: RMS {rms:.2e} max {worst:.2e}", file=sys.stderr,
+                      flush=True)
+            gen.theta = SCENE_THETA
+            world.respawn(np.arange(SCENE_CHARGES), x, v)
+    return rows
+
+
 def study_markdown(rows, n: int) -> str:
     lines = [f"| dim | charges ({n:,}) | sign | theta | RMS rel. error | max rel. error | CPU ms/evaluation |",
              "|---|---|---|---:|---:|---:|---:|"]
@@ -216,8 +245,15 @@ def main(argv=None) -> int:
     p.add_argument("--precision", choices=("f32", "f64"), default="f64", help="default f64")
     p.add_argument("--threads", type=int, default=1, help="CPU threads (default 1)")
     p.add_argument("--theta", type=float, action="append", help="theta values (repeatable; default 0.1 .. 0.7)")
+    p.add_argument("--scene", action="store_true",
+                   help="instead: the error on the charges scene's own states (20,000 charges; use --precision f32)")
     args = p.parse_args(argv)
     tq.init(arch="cpu", precision=args.precision, threads=args.threads)
+    if args.scene:
+        rows = scene_errors(tuple(args.theta or (SCENE_THETA, 0.5)))
+        print("| ticks of 1/60 s | theta | RMS rel. error | max rel. error |\n|---:|---:|---:|---:|")
+        print("\n".join(f"| {mark} | {theta:g} | {rms:.1e} | {worst:.1e} |" for mark, theta, rms, worst in rows))
+        return 0
     rows = error_study(args.size, tuple(args.theta or STUDY_THETAS))
     print(study_markdown(rows, args.size))
     return 0

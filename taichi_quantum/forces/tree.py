@@ -40,11 +40,13 @@ same on any thread count.
 """
 
 import itertools
+import math
 from collections import namedtuple
 
 import numpy as np
 import taichi as ti
 
+from .. import _checks
 from ..runtime import RUNTIME
 
 #: Bits of a radix-sort digit (three passes sort a 30-bit Morton code).
@@ -66,9 +68,18 @@ GROUP = 32
 EXACT_MAX = 128
 #: ``member[i]`` of a member whose force the tree gives (1: the exact sum's member).
 TREE_MEMBER = 2
-#: The charges scene's theta: RMS relative acceleration error <= 1e-3 at its density and law
-#: (docs/theory.md#the-coulomb-tree).
-SCENE_THETA = 0.3
+#: atan(y) / y on [0, 1] as a polynomial in y^2 (a degree-11 least-squares fit, NumPy's Chebyshev
+#: ``chebfit`` on 400,001 points; written out so that the bits never depend on a LAPACK): relative
+#: error 2.6e-10 on atan, far below the tree's own error. The tree's potential walk needs one atan
+#: per accepted node and per near pair; the exact sum's 12-term series behind two half-angle steps
+#: (``CoulombLaw.atan_positive``, 3 divisions and 2 square roots) made the energy 3-4x a force walk.
+ATAN_POLY = (0.9999999999537443, -0.3333333190026003, 0.1999992623587268, -0.14284217562905124,
+             0.11095256844419452, -0.08990197633996241, 0.07276261352019694, -0.05487847989645074,
+             0.03496274065703209, -0.016697627023095827, 0.005107904429556133, -0.0007333482817847987)
+#: The charges scene's theta: RMS relative acceleration error <= 1e-3 at its density and law, on
+#: uniform and clustered charges and on the scene's own states (docs/theory.md#the-coulomb-tree;
+#: 0.3 reached 1.05e-3 on the scene's state after 2 s).
+SCENE_THETA = 0.25
 
 
 def tuples(dim: int, order: int) -> list:
@@ -111,6 +122,7 @@ class CoulombTree:
         blocks = self._tree_sizes[1]
         self._array("tree_param", 1)  # theta
         self._array("tree_size", len(self._tree_sizes), "int")
+        self._array("tree_range", 2, "int")  # the walk groups first..last - 1 of the potential walk
         self._array("tree_force", capacity, "vector")  # the walk's force, by particle id
         self._array("tree_pot", capacity)  # the potential walk's potential, by particle id
         for name in ("key_a", "key_b", "val_a", "val_b"):
@@ -136,7 +148,24 @@ class CoulombTree:
 
     def _upload_tree(self) -> None:
         self._write("tree_size", self._tree_sizes)
+        self._write("tree_range", [0, self._tree_sizes[3]])
         self._write_theta()
+
+    def potential_share(self, part: int, parts: int) -> None:
+        """Let the tree's potential walk (``theta > 0``) of the following ``World.energy()`` calls
+        cover only share ``part`` (0 <= part < parts) of ``parts`` equal shares of its walk groups;
+        the other members keep the potential of their last walk. Each call rebuilds the same tree
+        from the same positions, so after every share on one state (in any order) ``energy()`` is
+        that state's tree energy, the same bits as in one call: a caller can spread an energy over
+        several calls (the charges scene's HUD, one share a frame). ``potential_share(0, 1)``, the
+        default, walks every group. Checked before anything is written."""
+        part, parts = _checks.count(part, "part", 0), _checks.count(parts, "parts", 1)
+        if part >= parts:
+            raise ValueError(f"part must be < parts = {parts}, got {part}")
+        if not self._arrays:
+            raise RuntimeError("potential_share: the generator is not in a world yet")
+        groups = self._tree_sizes[3]
+        self._write("tree_range", [part * groups // parts, (part + 1) * groups // parts])
 
     def _write_theta(self) -> None:
         """theta into ``tree_param``, and the members' flag: ``member[i]`` is 2 where the gather
@@ -421,12 +450,23 @@ class CoulombTree:
 
     @ti.func
     def _kernel_potential(self, r, eps):
-        """phi(r) = atan(sqrt(eps) / r) / sqrt(eps) (1 / r for eps = 0), r > 0: the softened
-        potential of a unit charge (``coulomb_energy`` without the charges)."""
-        u = 1.0 / r
+        """phi(r) = atan(sqrt(eps) / r) / sqrt(eps) (1 / r for eps = 0; 0 at r = eps = 0), r >= 0: the
+        softened potential of a unit charge (``coulomb_energy`` without the charges), its atan from
+        ``ATAN_POLY`` on the smaller of sqrt(eps) / r and r / sqrt(eps): one division."""
+        u = ti.cast(0.0, self._real)
         if eps > 0:
             root = ti.sqrt(eps)
-            u = self.atan_positive(root / r) / root
+            y = ti.min(root, r) / ti.max(root, r)
+            t = y * y
+            poly = ti.cast(0.0, self._real)
+            for k in ti.static(range(len(ATAN_POLY) - 1, -1, -1)):
+                poly = poly * t + ti.static(ATAN_POLY[k])
+            angle = y * poly
+            if root > r:  # atan(root / r) = pi / 2 - atan(r / root)
+                angle = ti.static(0.5 * math.pi) - angle
+            u = angle / root
+        elif r > 0:
+            u = 1.0 / r
         return u
 
     @ti.func
@@ -495,7 +535,7 @@ class CoulombTree:
                         dx = ti.Vector([gx[k][u] for k in ti.static(range(self._dim))]) - xv
                         if ti.static(potential):
                             if g0 + u != v:
-                                gf[0][u] += self.coulomb_energy(dx, qv, eps)
+                                gf[0][u] += qv * self._kernel_potential(dx.norm(), eps)
                         else:
                             f = self.coulomb_force(dx, qv, eps)
                             for k in ti.static(range(self._dim)):
@@ -515,9 +555,15 @@ class CoulombTree:
         """Step 5 for every group of ``GROUP`` consecutive sorted members (after ``build_tree``):
         ``tree_force`` (``potential``: ``tree_pot``) of every member."""
         p = ti.static(self.view(d))
-        ti.loop_config(serialize=serial)
-        for g in range(p.tree_size[3] if self._tree_members(p) > 0 else 0):
-            self._group_walk(p, g, potential)
+        if ti.static(potential):  # the share of the groups that ``potential_share`` set
+            ti.loop_config(serialize=serial)
+            for g in range(p.tree_range[0] if self._tree_members(p) > 0 else 0,
+                           p.tree_range[1] if self._tree_members(p) > 0 else 0):
+                self._group_walk(p, g, True)
+        else:
+            ti.loop_config(serialize=serial)
+            for g in range(p.tree_size[3] if self._tree_members(p) > 0 else 0):
+                self._group_walk(p, g, False)
 
     @ti.func
     def tree_force(self, d: ti.template(), i):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from taichi_quantum.forces.tree import SCENE_THETA
+
 
 @dataclass(frozen=True)
 class StudyConfig:
@@ -24,7 +26,9 @@ class StudyConfig:
     extreme case; extreme_integrators, extreme_cases: ``None`` for all, else the integrator names and
     case keys (``extreme.CASES``) to run. long_ticks: ticks
     of the long energy-drift run, cut short after long_seconds per integrator (the ticks actually run
-    are reported). f32_problems: problems repeated in float32.
+    are reported). f32_problems: problems repeated in float32. tree_charges, tree_cases, tree_thetas:
+    the Coulomb tree's error study (``tree_error``): charges per case, (dim, distribution) cases and
+    the opening angles (theta 0, the exact sum, is always measured).
     """
 
     name: str
@@ -50,6 +54,9 @@ class StudyConfig:
     long_ticks: int
     long_seconds: float
     f32_problems: tuple
+    tree_charges: int
+    tree_cases: tuple
+    tree_thetas: tuple
 
 
 FULL = StudyConfig(name="full", particles=256, large_particles=65_536, large_problems=("oscillator", "drag", "orbit"),
@@ -57,11 +64,14 @@ FULL = StudyConfig(name="full", particles=256, large_particles=65_536, large_pro
                    max_run_seconds=2.0, large_max_run_seconds=1.0, tick_loop_steps=512, stability_ticks=2000,
                    stiff_ticks=1000, stiff_sweep_decades=0.5, stiff_bisections=6, extreme_ticks=240,
                    extreme_integrators=None, extreme_cases=None, long_ticks=1_000_000, long_seconds=180.0,
-                   f32_problems=("oscillator",))
+                   f32_problems=("oscillator",), tree_charges=8192,
+                   tree_cases=((2, "uniform"), (2, "clustered"), (3, "uniform"), (3, "clustered")),
+                   tree_thetas=(0.15, SCENE_THETA, 0.3, 0.5, 0.7, 1.0))
 
 QUICK = StudyConfig(name="quick", particles=32, large_particles=65_536, large_problems=("oscillator",),
                     network_side=0, cluster_size=0, min_steps=8, levels=7, repeats=1, single_run_seconds=0.3,
                     max_run_seconds=0.5, large_max_run_seconds=0.05, tick_loop_steps=64, stability_ticks=2000,
                     stiff_ticks=200, stiff_sweep_decades=1.0, stiff_bisections=2, extreme_ticks=120,
                     extreme_integrators=None, extreme_cases=("zero_spring_rest", "big_dt"), long_ticks=20_000,
-                    long_seconds=5.0, f32_problems=("oscillator",))
+                    long_seconds=5.0, f32_problems=("oscillator",), tree_charges=2048,
+                    tree_cases=((2, "uniform"), (2, "clustered")), tree_thetas=(SCENE_THETA, 0.7))

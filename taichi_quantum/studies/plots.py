@@ -65,6 +65,39 @@ def work_precision(rows: list[dict], problem: str, title: str, orders: dict, pat
     plt.close(fig)
 
 
+def tree_error(rows: list[dict], path: Path) -> None:
+    """The Coulomb tree: RMS (solid) and largest (dashed) relative acceleration error against the
+    wall time per force evaluation, a line per case, each point labelled with its theta; the exact
+    sum's time (theta = 0) as a dotted vertical line of the case's colour."""
+    cases = list(dict.fromkeys(r["case"] for r in rows))
+    style = _style(cases)
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    for case in cases:
+        color, marker = style[case]
+        mine = [r for r in rows if r["case"] == case]
+        tree = sorted((r for r in mine if r["theta"] > 0), key=lambda r: r["theta"])
+        times = [1e3 * r["seconds_per_eval"] for r in tree]
+        ax.loglog(times, [r["rms_error"] for r in tree], "-", color=color, marker=marker, ms=4, label=f"{case}: RMS")
+        ax.loglog(times, [r["max_error"] for r in tree], "--", color=color, marker=marker, ms=3, alpha=0.6,
+                  label=f"{case}: max")
+        for r, t in zip(tree, times):
+            ax.annotate(f"{r['theta']:g}", (t, r["rms_error"]), textcoords="offset points", xytext=(3, -9),
+                        fontsize=6.5, color=color)
+        for r in mine:
+            if r["theta"] == 0:
+                ax.axvline(1e3 * r["seconds_per_eval"], color=color, ls=":", lw=1.2)
+    ax.axhline(1e-3, color="k", lw=0.6)
+    ax.set_xlabel("wall time per force evaluation (ms, median); dotted: the exact sum (theta = 0)")
+    ax.set_ylabel("relative acceleration error against the exact sum")
+    n = rows[0]["charges"] if rows else 0
+    ax.set_title(f"Coulomb tree, {n:,} mixed charges: error against time, theta at each point", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=6.5, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def stability_regions(regions: dict, zeta: float, damped: dict, path: Path) -> None:
     """Left: |R(w)| <= 1 (filled, outlined by |R| = 1) for each integrator with a scalar stability
     function, the imaginary axis (the undamped oscillator, w = i z) and the damped oscillator's

@@ -12,6 +12,7 @@ import numpy as np
 from taichi_quantum.integrators import REGISTRY
 
 from .accuracy import FIT_POINTS, FIT_WINDOW, per_tick_cost
+from .tree_error import TIMED_TICKS as TREE_TIMED_TICKS
 
 
 #: The theory page, relative to report.md in docs/report.
@@ -67,6 +68,26 @@ def _costs(res) -> dict:
     """{(size, integrator): (seconds per tick, fixed seconds per run)} on the oscillator."""
     return {(size, name): per_tick_cost(res["rows"], "oscillator", size, name)
             for size, _ in _sizes(res) for name in res["integrators"]}
+
+
+def _tree_section(res) -> list[str]:
+    """The Coulomb tree's force error against time per evaluation (``tree_error.csv``)."""
+    rows = res["tree"]
+    if not rows:
+        return []
+    body = [[r["case"], r["theta"], "exact" if r["theta"] == 0 else r["rms_error"],
+             "exact" if r["theta"] == 0 else r["max_error"], 1e3 * r["seconds_per_eval"]] for r in rows]
+    return ["### Force error against time per evaluation: the Coulomb tree", "",
+            f"`Magnetism(theta)` on {rows[0]['charges']:,} charges (+1/-1 alternately, the charges scene's density "
+            "and pair law; *uniform* in a box or *clustered* in 16 Plummer spheres), float64: the RMS and largest "
+            "relative acceleration error of the tree against the exact sum (theta = 0), and the wall time of one "
+            "force evaluation (one semi-implicit Euler tick, the median of "
+            f"{TREE_TIMED_TICKS}). Here theta is the knob that the step count is for the integrators. Theory: "
+            "a third-order expansion's error falls as theta^4, and an accepted node's error is bounded by "
+            "(b/r)^4 with b < theta r; the method and the larger table are in "
+            f"{theory_link('the-coulomb-tree', 'the Coulomb tree')}.", "",
+            table(["case", "theta", "RMS rel. error", "max rel. error", "ms per evaluation"], body), "",
+            "![tree error](tree_error.png)", ""]
 
 
 def _orders_section(res) -> list[str]:
@@ -491,6 +512,7 @@ def markdown(res: dict) -> str:
         lines += [f"### {problem.title}", "",
                   f"{' and '.join(f'{c:,}' for c in counts)} particles, end time {problem.end_time:g} s.", "",
                   f"![{problem.name}](work_precision_{problem.name}.png)", ""]
+    lines += _tree_section(res)
     lines += _orders_section(res) + _reference_section(res) + _cost_section(res) + _fastest_section(res)
     lines += _f32_section(res)
     lines += _stability_section(res) + _stiffness_section(res) + _extreme_section(res) + _long_section(res)
