@@ -175,6 +175,30 @@ def test_energy_from_the_tree(make_world):
     assert world.energy()["potential"] == exact
 
 
+def test_potential_share_spreads_the_energy_with_the_same_bits(make_world):
+    """energy() with the potential walk in 3 shares (any order, one state) is the one-call tree
+    energy, bit for bit; a share alone is not; bad shares are refused before anything is written."""
+    x, q = charges(3000, 2, "clustered", seed=14)
+    world, gen = _charge_world(make_world, x, q, SCENE_THETA)
+    whole = world.energy()["potential"]
+    gen.potential_share(1, 3)
+    world.respawn(np.arange(len(x)), 1.01 * x, np.zeros_like(x))  # another state: every potential changes
+    assert world.energy()["potential"] != whole
+    world.respawn(np.arange(len(x)), x, np.zeros_like(x))
+    shares = []
+    for part in (2, 0, 1):
+        gen.potential_share(part, 3)
+        shares.append(world.energy()["potential"])
+    assert shares[-1] == whole and shares[0] != whole
+    for bad, error in (((3, 3), ValueError), ((-1, 2), ValueError), ((0, 0), ValueError), ((0.5, 2), TypeError),
+                       ((0, True), TypeError)):
+        with pytest.raises(error, match="part"):
+            gen.potential_share(*bad)
+    assert world.energy()["potential"] == whole  # the last good share (1 of 3) still set: the same state's bits
+    gen.potential_share(0, 1)
+    assert world.energy()["potential"] == whole
+
+
 # -- determinism ------------------------------------------------------------------------------------
 THREADS_SCRIPT = textwrap.dedent("""
     import hashlib, sys
