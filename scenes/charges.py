@@ -234,8 +234,9 @@ class Charges(Scene):
 
     @property
     def tree_on(self) -> bool:
-        """Whether the tree sums the pairs (theta > 0 and more than EXACT_MAX charges)."""
-        return self.pairs.theta > 0 and len(self.ids) > EXACT_MAX
+        """Whether the tree sums the pairs (theta > 0, more than EXACT_MAX charges, and a backend
+        that compiles it: not Vulkan)."""
+        return self.pairs.theta > 0 and len(self.ids) > EXACT_MAX and self.pairs.tree_compiled
 
     def after_simulate(self) -> None:
         if self.walls:

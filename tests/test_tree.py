@@ -281,8 +281,10 @@ def test_snapshot_keeps_theta_and_continues_bitwise(make_world, tmp_path):
 @pytest.mark.vulkan
 @pytest.mark.parametrize("precision", ["f32", "f64"])
 def test_tree_on_vulkan(precision):
-    """The tree on Taichi's vulkan arch (software Vulkan without a GPU): within the bound against
-    the exact sum of the same backend, and the same bits on a second run."""
+    """Taichi's vulkan arch (software Vulkan without a GPU) does not get the tree (forces/tree_walk.py,
+    SPIRV_ARCHS: Taichi 1.7.4 cannot compile the walk in a multi-stage tick there): theta > 0 is
+    kept and gives the exact sum's bits, with every integrator's kernels compiling, and the same bits
+    on a second run."""
     try:
         tq.init(arch="vulkan", precision=precision)
     except RuntimeError as err:
@@ -293,19 +295,17 @@ def test_tree_on_vulkan(precision):
         assert ti.lang.impl.current_cfg().arch == ti.vulkan
         x, q = charges(1500, 2, "clustered", seed=13)
         runs = []
-        for _ in range(2):
-            world = tq.World(capacity=len(x), dim=2, integrator="semi_implicit_euler", gravity_enabled=False,
-                             check_every=0)
+        for integrator in ("semi_implicit_euler", "rk4", "rk4"):
+            world = tq.World(capacity=len(x), dim=2, integrator=integrator, gravity_enabled=False, check_every=0)
             ids = world.add_particles(x, charges=q)
             gen = world.add(tq.Magnetism(ids, k=2e-4, eps=4e-4))
             exact = _accelerations(world, x)
             gen.theta = SCENE_THETA
-            tree = _accelerations(world, x)
+            assert not gen.tree_compiled and gen.theta == SCENE_THETA
+            assert np.array_equal(_accelerations(world, x), exact)
             world.run(3, DT)
-            runs.append((tree, _digest(world), world.energy()["potential"]))
+            runs.append((_digest(world), world.energy()["potential"]))
             world.close()
-        rms, worst = relative_errors(runs[0][0], exact)
-        assert rms <= BOUND[SCENE_THETA][0] and worst <= BOUND[SCENE_THETA][1]
-        assert runs[0][1] == runs[1][1] and runs[0][2] == runs[1][2]
+        assert runs[1] == runs[2]
     finally:
         tq.init(arch="cpu", precision="f64")

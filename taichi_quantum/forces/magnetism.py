@@ -169,14 +169,14 @@ class Magnetism(CoulombLaw, CoulombTree):
             for k in ti.static(range(self._dim)):
                 lanes[k][t] = xj[k]
             p.lane_q[t] = d.charge[j]
-        if ti.static(not serial):  # a serial world has at most tree.EXACT_MAX members: no tree
+        if ti.static(not serial and self.tree_compiled):  # a serial world has at most tree.EXACT_MAX members
             self.build_tree(d, s, serial)  # theta > 0 only (each of its loops is empty at theta = 0)
             self.tree_walk(d, serial, False)
 
     @ti.func
     def prepare_potential(self, d: ti.template(), serial: ti.template()):
         """theta > 0: the tree of row 0 and the potential walk, for ``potential``."""
-        if ti.static(not serial):
+        if ti.static(not serial and self.tree_compiled):
             self.build_tree(d, 0, serial)
             self.tree_walk(d, serial, True)
 

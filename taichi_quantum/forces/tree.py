@@ -1,12 +1,14 @@
 """The Barnes-Hut tree of :class:`~taichi_quantum.forces.magnetism.Magnetism` (``theta > 0`` and
 more than ``EXACT_MAX`` members): the softened Coulomb field of M charges in O(M log M), rebuilt
-from the positions at every force evaluation, deterministic on every backend
-(docs/theory.md#the-coulomb-tree).
+from the positions at every force evaluation, deterministic (docs/theory.md#the-coulomb-tree).
+Compiled for the CPU and CUDA; not on Taichi's SPIR-V backends (``tree_walk.SPIRV_ARCHS``,
+Vulkan), where theta is kept and the exact sum runs.
 
 :class:`CoulombTree` is a mixin of ``Magnetism``: it declares the tree's arrays and provides the
 ``ti.func``s that ``Magnetism.prepare`` (:meth:`~CoulombTree.build_tree`, then
 :meth:`~CoulombTree.tree_walk`), ``prepare_potential`` (the same at row 0, for the energy),
-``prepared_force`` and ``potential`` call. Every step is a parallel loop over members, blocks,
+``prepared_force`` and ``potential`` call (step 5, the walk, is :class:`~.tree_walk.TreeWalk`).
+Every step is a parallel loop over members, blocks,
 digits, nodes or groups, in the tick kernel itself (no host round trip; at theta = 0 each loop
 runs zero times, and a world small enough to run serially compiles none of them):
 
@@ -39,84 +41,50 @@ No step uses atomics; every sum has one thread and a fixed order, so the forces 
 same on any thread count.
 """
 
-import itertools
-import math
-from collections import namedtuple
-
 import numpy as np
 import taichi as ti
 
 from .. import _checks
 from ..runtime import RUNTIME
+from .tree_walk import GROUP, SPIRV_ARCHS, TREE_MEMBER, Layout, TreeWalk, tuples
 
 #: Bits of a radix-sort digit (three passes sort a 30-bit Morton code).
 DIGIT_BITS = 10
 DIGITS = 1 << DIGIT_BITS
 #: Morton bits per axis (3 x 10 or 2 x 15 = 30 bits).
 AXIS_BITS = {2: 15, 3: 10}
-#: A node of at most this many members is summed directly (leaf bucket), never expanded.
-LEAF = 8
 #: Members per block of the box reduction and the sort: large on the CPU (a few blocks per core),
 #: small on a GPU (many threads).
 TILE = {"cpu": 4096}
 GPU_TILE = 256
-#: Consecutive sorted members that walk the tree together (one interaction list).
-GROUP = 32
 #: Up to this many members the tree is never used (theta acts only above it): the exact sum is then
 #: as fast, and a world that small may run serially (``stages.SERIAL_WORK`` = 128^2 pair entries),
 #: whose kernels are then compiled without the tree.
 EXACT_MAX = 128
-#: ``member[i]`` of a member whose force the tree gives (1: the exact sum's member).
-TREE_MEMBER = 2
-#: atan(y) / y on [0, 1] as a polynomial in y^2 (a degree-11 least-squares fit, NumPy's Chebyshev
-#: ``chebfit`` on 400,001 points; written out so that the bits never depend on a LAPACK): relative
-#: error 2.6e-10 on atan, far below the tree's own error. The tree's potential walk needs one atan
-#: per accepted node and per near pair; the exact sum's 12-term series behind two half-angle steps
-#: (``CoulombLaw.atan_positive``, 3 divisions and 2 square roots) made the energy 3-4x a force walk.
-ATAN_POLY = (0.9999999999537443, -0.3333333190026003, 0.1999992623587268, -0.14284217562905124,
-             0.11095256844419452, -0.08990197633996241, 0.07276261352019694, -0.05487847989645074,
-             0.03496274065703209, -0.016697627023095827, 0.005107904429556133, -0.0007333482817847987)
 #: The charges scene's theta: RMS relative acceleration error <= 1e-3 at its density and law, on
 #: uniform and clustered charges and on the scene's own states (docs/theory.md#the-coulomb-tree;
 #: 0.3 reached 1.05e-3 on the scene's state after 2 s).
 SCENE_THETA = 0.25
 
 
-def tuples(dim: int, order: int) -> list:
-    """The independent components of a symmetric tensor of ``order`` in ``dim`` dimensions, as
-    sorted axis tuples: (0, 0), (0, 1), (1, 1) for a 2-D second moment."""
-    return list(itertools.combinations_with_replacement(range(dim), order))
-
-
-class Layout(namedtuple("Layout", "dim charge dipole second third radius stride")):
-    """Where a node's numbers lie in its row of ``node``: the centre (dim), Q, D (dim), the second
-    moment M2 and the third moment M3 (their independent components, :func:`tuples`), the radius b.
-    2-D: 13 reals, 3-D: 24. A tuple, so that ``ti.static`` takes it."""
-
-    @classmethod
-    def of(cls, dim: int) -> "Layout":
-        second = 2 * dim + 1
-        third = second + len(tuples(dim, 2))
-        radius = third + len(tuples(dim, 3))
-        return cls(dim, dim, dim + 1, second, third, radius, radius + 1)
-
-    def at(self, *axes) -> int:
-        """The offset of the moment component of these axes (any order: the tensors are symmetric)."""
-        start = {2: self.second, 3: self.third}[len(axes)]
-        return start + tuples(self.dim, len(axes)).index(tuple(sorted(axes)))
-
-
-class CoulombTree:
+class CoulombTree(TreeWalk):
     """The tree arrays and ``ti.func``s of a ``Magnetism`` (mixed into its class; see the module
     docstring). ``theta`` (the generator's ``Parameter``) lives in ``tree_param[0]``; the sizes of
     the world's tree (members, sort blocks, members per block, walk groups) in ``tree_size``.
 
-    Portability (the Vulkan subset): no loop body reads a variable set outside its loop (every
-    size is read from ``tree_size`` where it is used), nothing divides an array's shape, and the
-    loops that gather every generator's force read one array of the tree (``tree_force``; whether
-    to is ``member[i]``): Taichi 1.7.4 on lavapipe runs a loop of more than 32 arrays wrongly."""
+    Portability: no loop body reads a variable set outside its loop (every size is read from
+    ``tree_size`` where it is used), nothing divides an array's shape, and the loops that gather
+    every generator's force read one array of the tree (``tree_force``; whether to is
+    ``member[i]``): Taichi 1.7.4 on lavapipe runs a loop of more than 32 arrays wrongly. Even so
+    the walk does not compile there (``tree_walk.SPIRV_ARCHS``), so on the SPIR-V backends none
+    of the tree's arrays is declared and none of its code compiled (``tree_compiled``)."""
 
     def _declare_tree(self, capacity: int, dim: int) -> None:
+        """The tree's arrays; none where it is not compiled (``tree_compiled``): on Vulkan a kernel
+        takes at most 64 arguments, argument-pack members included, and the implicit solver's
+        kernels of the every-generator world would take more."""
+        if not self.tree_compiled:
+            return
         m = len(self._ids)
         self._tree_sizes = self._sizes(m)
         blocks = self._tree_sizes[1]
@@ -146,9 +114,16 @@ class CoulombTree:
         blocks = max(1, -(-m // tile))
         return m, blocks, max(1, -(-m // blocks)), -(-m // GROUP)
 
+    @property
+    def tree_compiled(self) -> bool:
+        """Whether this runtime's kernels hold the tree: not on the SPIR-V backends (``SPIRV_ARCHS``,
+        Vulkan: the exact sum whatever theta)."""
+        return RUNTIME.arch not in SPIRV_ARCHS
+
     def _upload_tree(self) -> None:
-        self._write("tree_size", self._tree_sizes)
-        self._write("tree_range", [0, self._tree_sizes[3]])
+        if self.tree_compiled:
+            self._write("tree_size", self._tree_sizes)
+            self._write("tree_range", [0, self._tree_sizes[3]])
         self._write_theta()
 
     def potential_share(self, part: int, parts: int) -> None:
@@ -164,14 +139,16 @@ class CoulombTree:
             raise ValueError(f"part must be < parts = {parts}, got {part}")
         if not self._arrays:
             raise RuntimeError("potential_share: the generator is not in a world yet")
-        groups = self._tree_sizes[3]
-        self._write("tree_range", [part * groups // parts, (part + 1) * groups // parts])
+        if self.tree_compiled:  # else the exact sum: nothing to share
+            groups = self._tree_sizes[3]
+            self._write("tree_range", [part * groups // parts, (part + 1) * groups // parts])
 
     def _write_theta(self) -> None:
         """theta into ``tree_param``, and the members' flag: ``member[i]`` is 2 where the gather
         takes the tree's force (theta > 0, more than EXACT_MAX members), 1 where it sums exactly."""
-        on = self._theta > 0 and len(self._ids) > EXACT_MAX
-        self._write("tree_param", [self._theta if on else 0.0])
+        on = self._theta > 0 and len(self._ids) > EXACT_MAX and self.tree_compiled
+        if self.tree_compiled:
+            self._write("tree_param", [self._theta if on else 0.0])
         self._write("member", self._per_particle(np.full(self.size, TREE_MEMBER if on else 1)))
 
     @ti.func
@@ -398,188 +375,3 @@ class CoulombTree:
         ti.loop_config(serialize=serial)
         for n in range(ti.max(self._tree_members(p) - 1, 0)):
             self._node_moments(p, n)
-
-    # -- 5. the walk ----------------------------------------------------------------------------------
-    @ti.func
-    def _kernel_terms(self, r2, eps):
-        """g and its derivatives g', g'', g''' in u = r^2, for g(u) = 1 / (sqrt(u) (u + eps)), the
-        softened field's radial factor (the field of a unit charge at offset R is R g). With
-        l = g'/g = -(1/(2u) + 1/(u + eps)): g'' = g (l^2 + l'), g''' = g (l^3 + 3 l l' + l'')."""
-        inv_u = 1.0 / r2
-        inv_ue = 1.0 / (r2 + eps)
-        g = inv_ue / ti.sqrt(r2)
-        l0 = -(0.5 * inv_u + inv_ue)
-        l1 = 0.5 * inv_u * inv_u + inv_ue * inv_ue
-        l2 = -(inv_u * inv_u * inv_u + 2.0 * inv_ue * inv_ue * inv_ue)
-        return g, g * l0, g * (l0 * l0 + l1), g * (l0 * l0 * l0 + 3.0 * l0 * l1 + l2)
-
-    @ti.func
-    def _contractions(self, row, r):
-        """The node's moments (its ``row``) contracted with the offset r: D.r, M2 r, tr M2, r.M2 r,
-        the vector tr M3 (M3_abb), the vector M3:rr (M3_abc r_b r_c) and r.M3:rr."""
-        lay = ti.static(Layout.of(self._dim))
-        dim = ti.static(self._dim)
-        dr = ti.cast(0.0, self._real)
-        tr2 = ti.cast(0.0, self._real)
-        m2r = ti.Vector.zero(self._real, dim)
-        tr3 = ti.Vector.zero(self._real, dim)
-        m3rr = ti.Vector.zero(self._real, dim)
-        for a in ti.static(range(dim)):
-            dr += row[lay.dipole + a] * r[a]
-            tr2 += row[ti.static(lay.at(a, a))]
-            for b in ti.static(range(dim)):
-                m2r[a] += row[ti.static(lay.at(a, b))] * r[b]
-                tr3[a] += row[ti.static(lay.at(a, b, b))]
-                for c in ti.static(range(dim)):
-                    m3rr[a] += row[ti.static(lay.at(a, b, c))] * (r[b] * r[c])
-        return dr, m2r, tr2, r.dot(m2r), tr3, m3rr, r.dot(m3rr)
-
-    @ti.func
-    def _expansion_field(self, row, r, eps):
-        """The field at offset r from a node's centre (``row``: its numbers), the softened kernel's
-        Taylor series to third order in the members' offsets (docs/theory.md):
-        E = r (Q g - 2 g' D.r + g' tr M2 + 2 g'' r.M2 r - 2 g'' r.tr M3 - 4/3 g''' r.M3:rr)
-        - g D + 2 g' M2 r - g' tr M3 - 2 g'' M3:rr."""
-        lay = ti.static(Layout.of(self._dim))
-        g, g1, g2, g3 = self._kernel_terms(r.dot(r), eps)
-        dr, m2r, tr2, rm2r, tr3, m3rr, rm3rr = self._contractions(row, r)
-        dip = ti.Vector([row[lay.dipole + k] for k in ti.static(range(self._dim))])
-        radial = (row[lay.charge] * g - 2.0 * g1 * dr + g1 * tr2 + 2.0 * g2 * rm2r - 2.0 * g2 * tr3.dot(r)
-                  - (4.0 / 3.0) * g3 * rm3rr)
-        return radial * r - g * dip + 2.0 * g1 * m2r - g1 * tr3 - 2.0 * g2 * m3rr
-
-    @ti.func
-    def _kernel_potential(self, r, eps):
-        """phi(r) = atan(sqrt(eps) / r) / sqrt(eps) (1 / r for eps = 0; 0 at r = eps = 0), r >= 0: the
-        softened potential of a unit charge (``coulomb_energy`` without the charges), its atan from
-        ``ATAN_POLY`` on the smaller of sqrt(eps) / r and r / sqrt(eps): one division."""
-        u = ti.cast(0.0, self._real)
-        if eps > 0:
-            root = ti.sqrt(eps)
-            y = ti.min(root, r) / ti.max(root, r)
-            t = y * y
-            poly = ti.cast(0.0, self._real)
-            for k in ti.static(range(len(ATAN_POLY) - 1, -1, -1)):
-                poly = poly * t + ti.static(ATAN_POLY[k])
-            angle = y * poly
-            if root > r:  # atan(root / r) = pi / 2 - atan(r / root)
-                angle = ti.static(0.5 * math.pi) - angle
-            u = angle / root
-        elif r > 0:
-            u = 1.0 / r
-        return u
-
-    @ti.func
-    def _expansion_potential(self, row, r, eps):
-        """The potential at offset r from a node's centre, to the same order:
-        Q phi + g D.r - g tr M2 / 2 - g' r.M2 r + g' r.tr M3 + 2/3 g'' r.M3:rr."""
-        lay = ti.static(Layout.of(self._dim))
-        r2 = r.dot(r)
-        g, g1, g2, _ = self._kernel_terms(r2, eps)
-        dr, m2r, tr2, rm2r, tr3, m3rr, rm3rr = self._contractions(row, r)
-        return (row[lay.charge] * self._kernel_potential(ti.sqrt(r2), eps) + g * dr - 0.5 * g * tr2
-                - g1 * rm2r + g1 * tr3.dot(r) + (2.0 / 3.0) * g2 * rm3rr)
-
-    @ti.func
-    def _group_walk(self, p: ti.template(), g, potential: ti.template()):
-        """The field (``potential``: the potential) at the sorted members of group g into ``acc``
-        (``pot``): one walk for the whole group; each accepted node and each near leaf is applied
-        to every member in turn (an inner loop over the members, in order), the members' positions
-        and sums held in local arrays."""
-        lay = ti.static(Layout.of(self._dim))
-        m = p.tree_size[0]
-        leaves = m - 1
-        eps, theta = p.eps[0], p.tree_param[0]
-        g0 = g * GROUP
-        cnt = ti.min(m, g0 + GROUP) - g0
-        gx = [ti.Vector.zero(self._real, GROUP) for _ in ti.static(range(self._dim))]
-        gf = [ti.Vector.zero(self._real, GROUP) for _ in ti.static(range(1 if potential else self._dim))]
-        lo, hi = p.xs[g0], p.xs[g0]
-        for u in range(cnt):
-            xu = p.xs[g0 + u]
-            lo, hi = ti.min(lo, xu), ti.max(hi, xu)
-            for k in ti.static(range(self._dim)):
-                gx[k][u] = xu[k]
-        centre = 0.5 * (lo + hi)
-        reach = theta * (0.5 * (hi - lo)).norm()  # theta times the group's radius
-        n = 0
-        while n >= 0:
-            a, b = n - leaves, n - leaves
-            if n < leaves:
-                a, b = p.node_first[n], p.node_last[n]
-            nxt = p.node_after[b]
-            accept = False
-            row = ti.Vector.zero(self._real, lay.stride)
-            c = centre
-            if n < leaves:
-                base = n * lay.stride
-                for k in ti.static(range(lay.stride)):
-                    row[k] = p.node[base + k]
-                c = ti.Vector([row[k] for k in ti.static(range(self._dim))])
-                gap = row[lay.radius] + reach
-                # b + theta b_group < theta |centre - c|: every member x has b < theta |x - c|
-                accept = (b < g0 or a >= g0 + cnt) and gap * gap < theta * theta * (centre - c).norm_sqr()
-            if accept:
-                for u in range(cnt):
-                    r = ti.Vector([gx[k][u] for k in ti.static(range(self._dim))]) - c
-                    if ti.static(potential):
-                        gf[0][u] += self._expansion_potential(row, r, eps)
-                    else:
-                        f = self._expansion_field(row, r, eps)
-                        for k in ti.static(range(self._dim)):
-                            gf[k][u] += f[k]
-            elif b - a < LEAF:
-                for v in range(a, b + 1):
-                    xv, qv = p.xs[v], p.qs[v]
-                    for u in range(cnt):
-                        dx = ti.Vector([gx[k][u] for k in ti.static(range(self._dim))]) - xv
-                        if ti.static(potential):
-                            if g0 + u != v:
-                                gf[0][u] += qv * self._kernel_potential(dx.norm(), eps)
-                        else:
-                            f = self.coulomb_force(dx, qv, eps)
-                            for k in ti.static(range(self._dim)):
-                                gf[k][u] += f[k]
-            else:
-                nxt = p.node_left[n]
-            n = nxt
-        for u in range(cnt):
-            j = p.members[p.val_b[g0 + u]]
-            if ti.static(potential):
-                p.tree_pot[j] = gf[0][u]
-            else:
-                p.tree_force[j] = (p.k[0] * p.qs[g0 + u]) * ti.Vector([gf[k][u] for k in ti.static(range(self._dim))])
-
-    @ti.func
-    def tree_walk(self, d: ti.template(), serial: ti.template(), potential: ti.template()):
-        """Step 5 for every group of ``GROUP`` consecutive sorted members (after ``build_tree``):
-        ``tree_force`` (``potential``: ``tree_pot``) of every member."""
-        p = ti.static(self.view(d))
-        if ti.static(potential):  # the share of the groups that ``potential_share`` set
-            ti.loop_config(serialize=serial)
-            for g in range(p.tree_range[0] if self._tree_members(p) > 0 else 0,
-                           p.tree_range[1] if self._tree_members(p) > 0 else 0):
-                self._group_walk(p, g, True)
-        else:
-            ti.loop_config(serialize=serial)
-            for g in range(p.tree_size[3] if self._tree_members(p) > 0 else 0):
-                self._group_walk(p, g, False)
-
-    @ti.func
-    def tree_force(self, d: ti.template(), i):
-        """The force on member i from the last force walk."""
-        p = ti.static(self.view(d))
-        return p.tree_force[i]
-
-    @ti.func
-    def tree_potential(self, d: ti.template(), i):
-        """Member i's share k q_i phi_i / 2 of the pair energy from the last potential walk."""
-        p = ti.static(self.view(d))
-        return 0.5 * p.k[0] * d.charge[i] * p.tree_pot[i]
-
-    @ti.func
-    def tree_on(self, d: ti.template(), i):
-        """Member i's force and energy come from the tree (``member[i]`` is TREE_MEMBER): a test on
-        an array the gather reads anyway."""
-        p = ti.static(self.view(d))
-        return p.member[i] == TREE_MEMBER
