@@ -232,18 +232,26 @@ class ForceGenerator:
         """This generator's arrays under their pack names (``slot`` prefix) for the world's pack."""
         return {f"{slot}_{name}": arr for name, arr in self._arrays.items()}
 
-    def pack_types(self, slot: str) -> dict:
-        """The pack annotations of :meth:`pack_members`."""
-        return {f"{slot}_{name}": ti.types.ndarray(self._element(kind), 1) for name, kind in self._kinds.items()}
+    def pack_types(self, slot: str, exclude: tuple = ()) -> dict:
+        """The pack annotations of :meth:`pack_members` (less the arrays ``exclude`` names)."""
+        return {f"{slot}_{name}": ti.types.ndarray(self._element(kind), 1) for name, kind in self._kinds.items()
+                if name not in exclude}
 
-    def code_twin(self, slot: str, serial: bool = False) -> "ForceGenerator":
+    def solver_unused(self) -> tuple:
+        """Names of this generator's arrays that the implicit solver's kernels never read (``force``,
+        the Jacobian functions and ``add_coupling_blocks`` do not): left out of their pack, since
+        Taichi counts every pack member against a kernel's 64 arguments. None here."""
+        return ()
+
+    def code_twin(self, slot: str, serial: bool = False, exclude: tuple = ()) -> "ForceGenerator":
         """A data-free object of this class that the structure's kernels are compiled from: the
         ``slot``, precision, dimension, array names, ``static_code()`` and whether the structure
         runs serially (``_serial``: a generator may then compile smaller code with the same
-        arithmetic), nothing of this world."""
+        arithmetic), nothing of this world. ``exclude``: arrays left out of the twin's view (the
+        implicit solver's twins, ``solver_unused``)."""
         twin = object.__new__(type(self))
         twin.slot, twin._real, twin._dim, twin._serial = slot, self._real, self._dim, serial
-        twin._names = tuple(self._kinds)
+        twin._names = tuple(name for name in self._kinds if name not in exclude)
         twin.__dict__.update(self.static_code())
         return twin
 

@@ -135,7 +135,15 @@ class Magnetism(CoulombLaw, CoulombTree):
             self._array(name, lanes)
         self._array("lane_q", lanes)
         self._declare_law()
+        before = set(self._kinds)
         self._declare_tree(capacity, dim)
+        self._tree_names = tuple(name for name in self._kinds if name not in before)
+
+    def solver_unused(self) -> tuple:
+        """The gather's lane arrays and the tree's: the implicit solver's explicit force is
+        ``force``, the exact sum over the particle arrays (with them, a world of more than
+        EXACT_MAX charges and every generator gave the solver's kernels more than 64 arguments)."""
+        return LANE_AXES[:self._dim] + ("lane_q",) + self._tree_names
 
     def _upload(self):
         self._upload_members()

@@ -205,7 +205,7 @@ class ImplicitSolver:
         if self._arrays is None:
             self._allocate(stages.state)
         serial = stages.serial or (RUNTIME.arch == "cpu" and stages.state.capacity <= CG_SERIAL_MAX)
-        d, c, n, h = stages.data, self._arrays, ctx.n, ctx.dt
+        d, c, n, h = stages.solver_data, self._arrays, ctx.n, ctx.dt
         m, multigrid = self._multigrid(stages, n, serial, h)
         kern = cg_kernels(stages.code, serial, multigrid)
         raising = int(self._on_failure == "raise")

@@ -90,14 +90,14 @@ class CGKernels:
 
     def __init__(self, code, serial: bool, multigrid: bool):
         self.real, self.dim, self.serial = code.real, code.dim, serial
-        self.generators = code.generators
-        self.implicit = tuple(g for g in code.generators if hasattr(g, "jacobian_apply"))
+        self.generators = code.solver_generators
+        self.implicit = tuple(g for g in self.generators if hasattr(g, "jacobian_apply"))
         self.non_finite = code.non_finite
         #: the multigrid V-cycle (serial kernels only, where the solver has a hierarchy: compiled only
         #: then, since it makes the kernel several times slower to compile than block Jacobi)
         self.mg = Multigrid(code, self.implicit) if multigrid else None
         self.has_mg = self.mg is not None
-        self._build(code.pack_type, scratch_pack_type(code.dim, code.real), amg_pack_type(code.dim, code.real))
+        self._build(code.solver_pack_type, scratch_pack_type(code.dim, code.real), amg_pack_type(code.dim, code.real))
 
     # -- the pieces of a tick ------------------------------------------------------------------------
     @ti.func

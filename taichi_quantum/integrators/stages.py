@@ -72,6 +72,8 @@ class Stages:
         for j, gen in enumerate(generators):
             members.update(gen.pack_members(f"g{j}"))
         self.data = self.code.pack_type(**members)
+        #: the implicit solver's pack: the same arrays less each generator's ``solver_unused``
+        self.solver_data = self.code.solver_pack_type(**{k: members[k] for k in self.code.solver_members})
         self.serial, self.fused = self.code.serial, self.code.fused
         self.velocity_dependent = self.code.velocity_dependent
 
@@ -106,9 +108,17 @@ class StageCode:
         self.fused = not any(g.coupled for g in generators)
         self.velocity_dependent = any(g.velocity_dependent for g in generators)
         types = ParticleState.member_types(state.dim, state.real)
+        solver_types = dict(types)
         for j, gen in enumerate(generators):
             types.update(gen.pack_types(f"g{j}"))
+            solver_types.update(gen.pack_types(f"g{j}", gen.solver_unused()))
         self.pack_type = ti.types.argpack(**types)
+        # The implicit solver's kernels (``cg_kernels``) take a pack without the arrays they never
+        # read, compiled from twins that do not see them.
+        self.solver_generators = tuple(gen.code_twin(f"g{j}", serial, gen.solver_unused())
+                                       for j, gen in enumerate(generators))
+        self.solver_pack_type = ti.types.argpack(**solver_types)
+        self.solver_members = tuple(solver_types)
         # Exponent bits all ones <=> inf or NaN. Tested on the bits because fast math lets the
         # compiler assume that floats are finite (so x != x could be folded away).
         self._bits, self._exp_mask = (ti.u64, 0x7FF0000000000000) if self.real == ti.f64 else (ti.u32, 0x7F800000)
