@@ -19,11 +19,11 @@ Baraff & Witkin ("Large steps in cloth simulation", 1998), ``F(x1) ~ F0 + K (x1 
 * Fixed particles (``inv_mass = 0``) have ``dv = 0``: their rows of the system are the identity with
   a zero right-hand side, so every CG vector stays zero on them and the springs to them act as
   springs to a wall.
-* CG is preconditioned by a smoothed-aggregation multigrid V-cycle (``amg``, ``amg_kernels``;
-  ``preconditioner="multigrid"``, the default) where the solve is serial (the CPU, up to
-  ``CG_SERIAL_MAX`` particles) and the world has springs between more than ``amg.COARSE_NODES``
-  particles, and otherwise by the inverse of each particle's own diagonal block ``m I - h^2 K_ii``
-  (block Jacobi). It starts from ``dv = 0`` every tick (no warm start: a tick depends on the state
+* CG is preconditioned by a smoothed-aggregation multigrid V-cycle (``amg``, ``amg_kernels``)
+  where the solve is serial (the CPU, up to ``CG_SERIAL_MAX`` particles), the world has springs
+  between more than ``amg.COARSE_NODES`` particles and (``preconditioner="auto"``, the default)
+  they are stiff for the tick, and otherwise by the inverse of each particle's own diagonal block
+  ``m I - h^2 K_ii`` (block Jacobi). It starts from ``dv = 0`` every tick (no warm start: a tick depends on the state
   ``(x, v)`` alone) and stops when the recursively updated residual reaches
   ``|r| <= tolerance |b|`` or after ``max_iterations``.
 * Cost: with block Jacobi the iterations grow as the square root of the condition number
@@ -89,9 +89,10 @@ class ImplicitSolver:
         self.max_iterations = max_iterations
         self.on_failure = on_failure
         self.preconditioner = preconditioner
-        self._hierarchy = None  # (stages, particle count, Hierarchy or None, host inv_mass) of the last solve
-        self._packs = {}  # whether the V-cycle applies -> its argument pack for the cached hierarchy
-        self._multigrid_on = False
+        # the multigrid topology of the last solve: for which (stages, particle count), its Hierarchy
+        # (None where the V-cycle cannot apply), the host's inv_mass, and its argument pack once used
+        self._topology = self._hierarchy = self._inv_mass = self._pack = None
+        self._multigrid_on = False  # whether the last solve used the V-cycle
         self.iterations = 0  #: CG iterations of the last implicit tick
         self.residual = 0.0  #: relative residual reached by the last implicit tick
         self.converged = True  #: whether the last implicit tick reached the tolerance
@@ -149,8 +150,7 @@ class ImplicitSolver:
     @property
     def levels(self) -> tuple[int, ...]:
         """Node counts of the multigrid levels the last solve used, finest first (() for block Jacobi)."""
-        h = self._hierarchy
-        return tuple(h[2].sizes) if self._multigrid_on and h is not None and h[2] is not None else ()
+        return tuple(self._hierarchy.sizes) if self._multigrid_on else ()
 
     # -- snapshots ---------------------------------------------------------------------------------
     #: The settings, then the last-tick statistics (restored too, so a restored world reads the
@@ -185,8 +185,8 @@ class ImplicitSolver:
     def destroy(self) -> None:
         """Drop the scratch arrays (``World.close`` calls this)."""
         self._arrays = None
-        self._hierarchy = None
-        self._packs = {}
+        self._topology = self._hierarchy = self._inv_mass = self._pack = None
+        self._multigrid_on = False
 
     def _allocate(self, state) -> None:
         arrays = scratch_arrays(state.capacity, state.dim, state.real)
@@ -224,27 +224,25 @@ class ImplicitSolver:
         between them (up to ``amg.MAX_COUPLED`` spring generators); ``"auto"`` then also asks for
         z > ``AUTO_Z``. The hierarchy is built once per stages and particle count; elsewhere there
         is no pack (None) and CG uses block Jacobi."""
-        cached = self._hierarchy
-        if cached is None or cached[0] is not stages or cached[1] != n:
+        topology = (stages, n)
+        if self._topology is None or self._topology[0] is not stages or self._topology[1] != n:
             coupled = [g.coupling() for g in stages.generators if hasattr(g, "coupling")]
             hierarchy = None
             if serial and n > COARSE_NODES and 0 < len(coupled) <= MAX_COUPLED:
                 hierarchy = Hierarchy(n, coupled)
                 hierarchy = hierarchy if hierarchy.usable else None
-            inv_mass = stages.data.inv_mass.to_numpy()[:n] if hierarchy is not None else None
-            cached = self._hierarchy = (stages, n, hierarchy, inv_mass)
-            self._packs = {}
-        hierarchy, inv_mass = cached[2], cached[3]
-        on = hierarchy is not None and self._preconditioner != "jacobi"
+            self._topology, self._hierarchy, self._pack = topology, hierarchy, None
+            self._inv_mass = stages.data.inv_mass.to_numpy()[:n] if hierarchy is not None else None
+        on = self._hierarchy is not None and self._preconditioner != "jacobi"
         if on and self._preconditioner == "auto":
-            omega2 = sum(g.max_frequency_squared(inv_mass) for g in stages.generators
+            omega2 = sum(g.max_frequency_squared(self._inv_mass) for g in stages.generators
                          if hasattr(g, "jacobian_apply"))
             on = h * math.sqrt(omega2) > AUTO_Z
-        if on and not self._packs:
+        if on and self._pack is None:
             state = stages.state
-            self._packs[on] = amg_pack_type(state.dim, state.real)(**amg_arrays(hierarchy, state.dim, state.real))
+            self._pack = amg_pack_type(state.dim, state.real)(**amg_arrays(self._hierarchy, state.dim, state.real))
         self._multigrid_on = on
-        return self._packs.get(on), on
+        return (self._pack if on else None), on
 
     def _parallel_batch(self, kern, d, c, ctx, ticks: int, raising: int):
         """One launch per stage; the convergence flag is read back after a chunk of iterations (the

@@ -198,8 +198,8 @@ class CGKernels:
             c.cg_part[2, RR] = c.cg_part[2, BB]
 
     @ti.func
-    def iterate(self, d: ti.template(), c: ti.template(), n, h2, live: ti.template()):
-        """One preconditioned CG iteration (each loop skipped where ``live(c)`` is false)."""
+    def step_size(self, d: ti.template(), c: ti.template(), n, h2, live: ti.template()):
+        """q = A p and alpha = rz / p.q (each loop skipped where ``live(c)`` is false)."""
         ti.loop_config(serialize=self.serial)
         for i in range(n):
             if live(c):
@@ -215,6 +215,11 @@ class CGKernels:
                 pq = self.total(c, n, 0)
                 # p.Ap > 0 for p != 0 (A is SPD); otherwise stop moving and let the residual report it
                 c.cg_part[2, ALPHA] = c.cg_part[2, RZ] / pq if pq > 0 else 0.0
+
+    @ti.func
+    def iterate(self, d: ti.template(), c: ti.template(), n, h2, live: ti.template()):
+        """One preconditioned CG iteration (each loop skipped where ``live(c)`` is false)."""
+        self.step_size(d, c, n, h2, live)
         ti.loop_config(serialize=self.serial)
         for i in range(n):
             if live(c):
@@ -253,16 +258,7 @@ class CGKernels:
             c.cg_part[2, RZ] = rz
         for i in range(n):
             c.cg_p[i] = c.cg_vec[Z_ROW, i] + c.cg_part[2, BETA] * c.cg_p[i]
-        for i in range(n):
-            ap = c.cg_p[i]  # identity rows of fixed particles (z, so p, is zero there)
-            if d.inv_mass[i] > 0:
-                ap = c.cg_p[i] / d.inv_mass[i] - h2 * self.stiffness_apply(d, i, c.cg_p)
-            c.cg_q[i] = ap
-            c.cg_w[0, i] = c.cg_p[i].dot(ap)
-        self.block_sums(c, n, self.always)
-        for _ in range(1):
-            pq = self.total(c, n, 0)
-            c.cg_part[2, ALPHA] = c.cg_part[2, RZ] / pq if pq > 0 else 0.0
+        self.step_size(d, c, n, h2, self.always)
         for i in range(n):
             alpha = c.cg_part[2, ALPHA]
             c.cg_vec[DV_ROW, i] += alpha * c.cg_p[i]
