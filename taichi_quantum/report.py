@@ -1,6 +1,6 @@
 """``python -m taichi_quantum.report [--quick] [--out DIR] [--long-ticks N]``: run the studies and
 write ``work_precision.csv``, ``tick_loop.csv``, ``orders.csv``, ``tree_error.csv``, ``stability.csv``,
-``stiffness.csv``, ``extreme.csv``, ``long_run.csv``, the PNG plots and ``report.md`` into DIR (default ``docs/report``).
+``stiffness.csv``, ``implicit_cost.csv``, ``extreme.csv``, ``long_run.csv``, the PNG plots and ``report.md`` into DIR (default ``docs/report``).
 
 ``--quick`` is the CI size (under a minute); the committed report is the full size (under 10
 minutes on 2 cores). The study code is the same in both; see :mod:`taichi_quantum.studies`. Each
@@ -22,6 +22,7 @@ from taichi_quantum.cli import OneLineParser, check_output_folder, positive_int
 from taichi_quantum.studies import FULL, QUICK, plots
 from taichi_quantum.studies.accuracy import fastest, fit_orders, run_problem
 from taichi_quantum.studies.extreme import CASES, extreme_study, long_run_study
+from taichi_quantum.studies.implicit_cost import PRECONDITIONERS, implicit_cost_study
 from taichi_quantum.studies.problems import all_problems, exact_problems
 from taichi_quantum.studies.tree_error import tree_error_study
 from taichi_quantum.progress import Progress
@@ -74,7 +75,8 @@ def run(cfg, out: Path, long_ticks: int, long_seconds: float, command: str = "")
     n_int = len(integrators)
     cases = [c for c in CASES if cfg.extreme_cases is None or c.key in cfg.extreme_cases]
     total = ((len(problems) + len(large) + len(cfg.f32_problems)) * n_int * cfg.levels + 3 * n_int
-             + len(cases) * len(extreme_names) + len(cfg.tree_cases) * (1 + len(cfg.tree_thetas)))
+             + len(cases) * len(extreme_names) + len(cfg.tree_cases) * (1 + len(cfg.tree_thetas))
+             + len(PRECONDITIONERS) * len(cfg.implicit_stiffness))
 
     sections = {}
     clock = time.perf_counter()
@@ -105,6 +107,8 @@ def run(cfg, out: Path, long_ticks: int, long_seconds: float, command: str = "")
         lap("amplification")
         stiff, network = stiffness_study(integrators, cfg, progress)
         lap("stiffness sweep")
+        implicit = implicit_cost_study(cfg, progress)
+        lap("implicit cost")
         extreme = extreme_study(cases, extreme_names, cfg, progress)
         lap("extreme cases")
         long_summary, long_series = long_run_study(integrators, long_ticks, long_seconds, progress)
@@ -122,7 +126,7 @@ def run(cfg, out: Path, long_ticks: int, long_seconds: float, command: str = "")
 
     results = {"cfg": cfg, "problems": problems, "large": large, "integrators": integrators, "rows": rows,
                "loops": loops, "orders": orders, "tree": tree, "fastest": fastest(rows), "amplification": amp,
-               "stiffness": stiff, "network": network, "extreme": extreme, "cases": cases, "sections": sections,
+               "stiffness": stiff, "network": network, "implicit": implicit, "extreme": extreme, "cases": cases, "sections": sections,
                "long": long_summary, "long_series": long_series, "long_ticks": long_ticks,
                "long_seconds": long_seconds, "regions": regions, "command": command,
                "load": (load_start, os.getloadavg()[0])}
@@ -140,6 +144,7 @@ def write_outputs(res: dict, out: Path) -> None:
     write_csv(out / "tree_error.csv", res["tree"])
     write_csv(out / "stability.csv", res["amplification"])
     write_csv(out / "stiffness.csv", res["stiffness"])
+    write_csv(out / "implicit_cost.csv", res["implicit"])
     write_csv(out / "extreme.csv", res["extreme"])
     write_csv(out / "long_run.csv", res["long"])
     for problem in res["problems"]:
@@ -150,6 +155,7 @@ def write_outputs(res: dict, out: Path) -> None:
     damped = {z: damped_eigenvalues(DAMPED_ZETA, [z]) for z in DAMPED_Z}
     plots.stability_regions(res["regions"], DAMPED_ZETA, damped, out / "stability_regions.png")
     plots.stiffness(res["stiffness"], out / "stiffness.png")
+    plots.implicit_cost(res["implicit"], out / "implicit_cost.png")
     plots.long_run(res["long_series"], 0.1, out / "long_run.png")
 
 

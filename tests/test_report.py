@@ -19,7 +19,9 @@ from taichi_quantum.integrators import REGISTRY
 from taichi_quantum.studies.accuracy import fit_order
 from taichi_quantum.progress import Progress
 from taichi_quantum.forces.tree import SCENE_THETA
+from taichi_quantum.integrators.cg import AUTO_Z
 from taichi_quantum.studies import QUICK
+from taichi_quantum.studies.implicit_cost import PRECONDITIONERS
 from taichi_quantum.studies.stability import damped_eigenvalues, predicted_z, stability_regions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +43,7 @@ def quick_report(tmp_path_factory):
 
 def test_outputs_exist(quick_report):
     for name in ("work_precision.csv", "tick_loop.csv", "orders.csv", "stability.csv", "stiffness.csv",
-                 "extreme.csv", "long_run.csv", "report.md", "stability.png", "stability_regions.png",
+                 "implicit_cost.csv", "extreme.csv", "long_run.csv", "report.md", "stability.png", "stability_regions.png",
                  "work_precision_oscillator.png"):
         assert (quick_report / name).stat().st_size > 0, name
     header = _read(quick_report / "work_precision.csv")[0].keys()
@@ -109,7 +111,8 @@ def test_report_links_into_the_theory_page(quick_report):
     # every measured table has its sentence of theory and link next to it
     for title in ("## Fitted convergence orders", "## What a tick costs", "## Which integrator wins",
                   "## float32 against float64", "### Amplification factor", "### Stiff springs",
-                  "### Extreme cases", "### Very long runs", "### Stability regions", "### Force error against time"):
+                  "### Extreme cases", "### Very long runs", "### Stability regions", "### Force error against time",
+                  "### Stiff springs: implicit Euler's cost"):
         section = text.split(title, 1)[1].split("\n#", 1)[0]
         assert "Theory:" in section and "](../theory.md#" in section, title
 
@@ -129,6 +132,27 @@ def test_tree_error_study(quick_report):
         assert 0 < float(scene["rms_error"]) <= 1e-3 and float(scene["max_error"]) <= 0.1, scene
         assert float(scene["rms_error"]) < float(mine[0.7]["rms_error"])
     assert "### Force error against time per evaluation: the Coulomb tree" in (quick_report / "report.md").read_text()
+
+
+def test_implicit_cost_study(quick_report):
+    """implicit_euler against stiffness: every preconditioner at every k/m of the config, every tick
+    converged; the V-cycle's iterations (counts, not times) stay within a few of each other while
+    block Jacobi's grow with z, and "auto" picks block Jacobi below AUTO_Z and the V-cycle above."""
+    rows = _read(quick_report / "implicit_cost.csv")
+    assert (quick_report / "implicit_cost.png").stat().st_size > 0
+    assert {(r["preconditioner"], float(r["k_per_m"])) for r in rows} == {
+        (p, k) for p in PRECONDITIONERS for k in QUICK.implicit_stiffness}
+    cell = {(r["preconditioner"], float(r["k_per_m"])): r for r in rows}
+    soft, stiff = min(QUICK.implicit_stiffness), max(QUICK.implicit_stiffness)
+    for r in rows:
+        assert int(r["converged"]) == int(r["ticks"]) == QUICK.implicit_ticks and float(r["ms_per_tick"]) > 0, r
+        assert r["used"] == ("multigrid" if r["preconditioner"] == "multigrid" or (
+            r["preconditioner"] == "auto" and float(r["z"]) > AUTO_Z) else "jacobi"), r
+    iterations = {p: float(cell[(p, stiff)]["iterations_mean"]) for p in PRECONDITIONERS}
+    assert iterations["multigrid"] <= 12 and iterations["jacobi"] >= 5 * iterations["multigrid"], iterations
+    assert float(cell[("jacobi", stiff)]["iterations_mean"]) >= 10 * float(cell[("jacobi", soft)]["iterations_mean"])
+    assert iterations["auto"] == iterations["multigrid"]
+    assert "### Stiff springs: implicit Euler's cost against stiffness" in (quick_report / "report.md").read_text()
 
 
 def test_stability_regions_come_from_the_registry():

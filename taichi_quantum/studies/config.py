@@ -28,7 +28,9 @@ class StudyConfig:
     of the long energy-drift run, cut short after long_seconds per integrator (the ticks actually run
     are reported). f32_problems: problems repeated in float32. tree_charges, tree_cases, tree_thetas:
     the Coulomb tree's error study (``tree_error``): charges per case, (dim, distribution) cases and
-    the opening angles (theta 0, the exact sum, is always measured).
+    the opening angles (theta 0, the exact sum, is always measured). implicit_side,
+    implicit_stiffness, implicit_ticks: implicit Euler's cost against stiffness
+    (``implicit_cost``): the hanging sheet's side, its k/m values and the ticks timed per point.
     """
 
     name: str
@@ -57,6 +59,9 @@ class StudyConfig:
     tree_charges: int
     tree_cases: tuple
     tree_thetas: tuple
+    implicit_side: int
+    implicit_stiffness: tuple
+    implicit_ticks: int
 
 
 FULL = StudyConfig(name="full", particles=256, large_particles=65_536, large_problems=("oscillator", "drag", "orbit"),
@@ -66,7 +71,8 @@ FULL = StudyConfig(name="full", particles=256, large_particles=65_536, large_pro
                    extreme_integrators=None, extreme_cases=None, long_ticks=1_000_000, long_seconds=180.0,
                    f32_problems=("oscillator",), tree_charges=8192,
                    tree_cases=((2, "uniform"), (2, "clustered"), (3, "uniform"), (3, "clustered")),
-                   tree_thetas=(0.15, SCENE_THETA, 0.3, 0.5, 0.7, 1.0))
+                   tree_thetas=(0.15, SCENE_THETA, 0.3, 0.5, 0.7, 1.0),
+                   implicit_side=64, implicit_stiffness=tuple(10.0 ** j for j in range(9)), implicit_ticks=10)
 
 QUICK = StudyConfig(name="quick", particles=32, large_particles=65_536, large_problems=("oscillator",),
                     network_side=0, cluster_size=0, min_steps=8, levels=7, repeats=1, single_run_seconds=0.3,
@@ -74,4 +80,5 @@ QUICK = StudyConfig(name="quick", particles=32, large_particles=65_536, large_pr
                     stiff_ticks=200, stiff_sweep_decades=1.0, stiff_bisections=2, extreme_ticks=120,
                     extreme_integrators=None, extreme_cases=("zero_spring_rest", "big_dt"), long_ticks=20_000,
                     long_seconds=5.0, f32_problems=("oscillator",), tree_charges=2048,
-                    tree_cases=((2, "uniform"), (2, "clustered")), tree_thetas=(SCENE_THETA, 0.7))
+                    tree_cases=((2, "uniform"), (2, "clustered")), tree_thetas=(SCENE_THETA, 0.7),
+                    implicit_side=16, implicit_stiffness=(1e2, 1e5, 1e8), implicit_ticks=3)

@@ -187,6 +187,26 @@ def stiffness(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def implicit_cost(rows: list[dict], path: Path) -> None:
+    """implicit_euler's ms per tick and CG iterations against k/m, a line per preconditioner."""
+    fig, (cost, iters) = plt.subplots(1, 2, figsize=(10, 4.2))
+    for name in dict.fromkeys(r["preconditioner"] for r in rows):
+        mine = [r for r in rows if r["preconditioner"] == name]
+        k = [r["k_per_m"] for r in mine]
+        cost.loglog(k, [r["ms_per_tick"] for r in mine], "o-", label=name)
+        iters.loglog(k, [r["iterations_mean"] for r in mine], "o-", label=name)
+    for ax, label in ((cost, "ms per tick (median)"), (iters, "CG iterations per tick (mean)")):
+        ax.set_xlabel("k/m (1/s^2)")
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8, title="preconditioner", title_fontsize=8)
+    side = rows[0]["side"] if rows else 0
+    fig.suptitle(f"implicit_euler on a {side}x{side} hanging sheet, dt = 1/60 s: cost against stiffness")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def long_run(series: list[dict], z: float, path: Path) -> None:
     names = list(dict.fromkeys(r["integrator"] for r in series))
     style = _style(names)

@@ -12,37 +12,14 @@ import numpy as np
 from taichi_quantum.integrators import REGISTRY
 
 from .accuracy import FIT_POINTS, FIT_WINDOW, per_tick_cost
+from .implicit_cost import implicit_cost_finding, implicit_cost_section
+from .text import PAGE, fmt, table, theory_link
 from .tree_error import TIMED_TICKS as TREE_TIMED_TICKS
 
 
-#: The theory page, relative to report.md in docs/report.
-PAGE = "../theory.md"
 #: The damped oscillator marked on the stability-region figure: damping ratio and z = w h.
 DAMPED_ZETA = 0.2
 DAMPED_Z = (0.5, 1.0, 2.0, 2.8)
-
-
-def theory_link(anchor: str, text: str) -> str:
-    return f"[{text}]({PAGE}#{anchor})"
-
-
-def fmt(value, digits: int = 3) -> str:
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "-"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return f"{value:.{digits}g}"
-    return str(value)
-
-
-def table(headers: list[str], rows: list[list]) -> str:
-    def cell(value) -> str:
-        return fmt(value).replace("|", "\\|")  # a bare | would end the cell
-
-    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-    lines += ["| " + " | ".join(cell(c) for c in row) + " |" for row in rows]
-    return "\n".join(lines)
 
 
 # -- report.md --------------------------------------------------------------------------------------
@@ -432,6 +409,7 @@ def _findings(res) -> list[str]:
         f"{r['integrator']} {fmt(r['k_max_measured'])}"
         + ("" if r["k_max_measured"] < r["k_swept_up_to"] else " (none found)")
         + f" / {fmt(r['k_bound'])}" for r in res["stiffness"]) + " N/m.")
+    lines += implicit_cost_finding(res["implicit"])
     ext = res["extreme"]
     caught = sorted({r["key"] for r in ext if r["diverged_at_tick"]})
     unexpected = [f"{r['key']} ({r['integrator']}: {r['check']})" for r in ext if r["as_expected"] == "no"]
@@ -515,5 +493,6 @@ def markdown(res: dict) -> str:
     lines += _tree_section(res)
     lines += _orders_section(res) + _reference_section(res) + _cost_section(res) + _fastest_section(res)
     lines += _f32_section(res)
-    lines += _stability_section(res) + _stiffness_section(res) + _extreme_section(res) + _long_section(res)
+    lines += _stability_section(res) + _stiffness_section(res) + implicit_cost_section(res["implicit"])
+    lines += _extreme_section(res) + _long_section(res)
     return "\n".join(lines)
