@@ -73,7 +73,7 @@ GENERATORS = (
     (tq.Drag, dict(ids=[0, 1, 2, 3], k1=0.1, k2=0.05)),
     (tq.Spring, dict(pairs=[[0, 1], [1, 2], [2, FIXED], [3, 4]], stiffness=4.0, rest_length=0.5)),
     (tq.FixedSpring, dict(ids=[4, 5], anchors=[[0.0, 0.0], [1.0, 0.0]], stiffness=3.0, rest_length=0.2)),
-    (tq.Magnetism, dict(ids=[0, 2, 3, 5], k=0.05, eps=0.01)),
+    (tq.Magnetism, dict(ids=[0, 2, 3, 5], k=0.05, eps=0.01, theta=0.0)),
     (tq.FixedMagnetism, dict(ids=[1, 2, 3, 4, 5], position=[0.0, 0.5], charge=-1.0, k=0.05, eps=0.01)),
 )
 #: Every public parameter of each generator (read back for the comparisons).
@@ -81,7 +81,7 @@ PARAMETERS = {
     "Drag": ("ids", "k1", "k2"),
     "Spring": ("ids", "stiffness", "rest_length"),
     "FixedSpring": ("ids", "anchors", "stiffness", "rest_length"),
-    "Magnetism": ("ids", "k", "eps"),
+    "Magnetism": ("ids", "k", "eps", "theta"),
     "FixedMagnetism": ("ids", "position", "charge", "k", "eps"),
 }
 #: The run-time parameters the rules set, by generator index: name -> how many values (0: scalar).
@@ -89,7 +89,7 @@ SETTABLE = {
     0: {"k1": 4, "k2": 4},
     1: {"stiffness": 4, "rest_length": 4},
     2: {"ids": 2, "anchors": (2, 2), "stiffness": 2, "rest_length": 2},
-    3: {"k": 0, "eps": 0},
+    3: {"k": 0, "eps": 0, "theta": 0},
     4: {"position": (2,), "charge": 0, "k": 0, "eps": 0},
 }
 CHECK_EVERY = (0, 1, 2, 3, 4, 6, 12)  # divisors of ALIGN: the checks fall on the same ticks in every example
