@@ -9,6 +9,7 @@ runs the ti.GUI fallback window (forced with --renderer fallback), which needs o
 import csv
 import re
 import os
+import select
 import shutil
 import subprocess
 import sys
@@ -27,18 +28,25 @@ W, H = 400, 300  # window size in pixels
 
 @pytest.fixture(scope="module")
 def display():
-    """A private Xvfb display for this module."""
-    for number in range(97, 120):
-        if not os.path.exists(f"/tmp/.X11-unix/X{number}") and not os.path.exists(f"/tmp/.X{number}-lock"):
-            break
-    proc = subprocess.Popen(["Xvfb", f":{number}", "-screen", "0", "1600x1000x24", "-nolisten", "tcp"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    """A private Xvfb display for this module. Xvfb picks a free display number itself and writes it
+    to a pipe (``-displayfd``), so parallel test workers never race for the same one."""
+    read_end, write_end = os.pipe()
+    proc = subprocess.Popen(["Xvfb", "-displayfd", str(write_end), "-screen", "0", "1600x1000x24", "-nolisten", "tcp"],
+                            pass_fds=(write_end,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write_end)
+    number = b""
     deadline = time.time() + 10
-    while not os.path.exists(f"/tmp/.X11-unix/X{number}"):
-        if proc.poll() is not None or time.time() > deadline:
-            pytest.skip("Xvfb did not start")
-        time.sleep(0.1)
-    yield f":{number}"
+    with os.fdopen(read_end, "rb", buffering=0) as pipe:
+        while not number.endswith(b"\n") and time.time() < deadline and proc.poll() is None:
+            if select.select([pipe], [], [], 0.2)[0]:
+                chunk = pipe.read(16)
+                if not chunk:
+                    break
+                number += chunk
+    if not number.strip().isdigit():
+        proc.kill()
+        pytest.fail(f"Xvfb did not start (exit status {proc.poll()})")
+    yield f":{int(number)}"
     proc.terminate()
     proc.wait(timeout=10)
 
