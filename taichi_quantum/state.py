@@ -18,6 +18,8 @@ once per precision and dimension.
 import numpy as np
 import taichi as ti
 
+from . import runtime
+
 STAGES = 4
 
 #: Array lengths are rounded up to a multiple of this (kept from the field layout, where Taichi's
@@ -56,12 +58,12 @@ class ParticleState:
         self.np_real = "float64" if real == ti.f64 else "float32"
         self.slots = slots = padded_length(capacity)  # allocated length (>= capacity)
         vec = vector_type(dim, real)
-        self.x, self.v, self.a = (ti.ndarray(vec, (STAGES, slots)) for _ in range(3))
+        self.x, self.v, self.a = (runtime.ndarray(vec, (STAGES, slots)) for _ in range(3))
         # One array each for the hot per-particle scalars: a tick that reads inv_mass (or the
         # all-pairs loop that reads charge) moves 4 or 8 bytes per particle, not a struct.
-        self.inv_mass, self.charge, self.e_kin, self.e_pot = (ti.ndarray(real, slots) for _ in range(4))
-        self.gravity = ti.ndarray(vec, 1)  # the effective gravity (zero when switched off)
-        self.render = ti.ndarray(vector_type(dim, ti.f32), slots)
+        self.inv_mass, self.charge, self.e_kin, self.e_pot = (runtime.ndarray(real, slots) for _ in range(4))
+        self.gravity = runtime.ndarray(vec, 1)  # the effective gravity (zero when switched off)
+        self.render = runtime.ndarray(vector_type(dim, ti.f32), slots)
         # (Taichi allocates ndarrays zero-filled)
         self._render_field = None
 

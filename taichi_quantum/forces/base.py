@@ -49,7 +49,7 @@ from typing import Callable
 import numpy as np
 import taichi as ti
 
-from .. import _checks
+from .. import _checks, runtime
 from ..state import ParticleState, padded_length, vector_type
 
 
@@ -201,7 +201,7 @@ class ForceGenerator:
         """Allocate the registry array ``name`` of ``length`` elements (at least one) of ``kind``
         (``ARRAY_KINDS``: the world's real type, i32, a vector of ``dim`` reals or a ``dim x dim``
         matrix)."""
-        self._arrays[name] = ti.ndarray(self._element(kind), max(1, length))
+        self._arrays[name] = runtime.ndarray(self._element(kind), max(1, length))
         self._kinds[name] = kind
 
     def _element(self, kind: str):

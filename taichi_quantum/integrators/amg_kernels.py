@@ -29,6 +29,7 @@ import functools
 import numpy as np
 import taichi as ti
 
+from .. import runtime
 from .amg import MAX_COUPLED, Hierarchy
 
 #: The prolongation smoother's damping (``amg``: ``4 / (3 rho)`` with ``rho(D^-1 A) < 2``).
@@ -54,9 +55,9 @@ def amg_arrays(hierarchy: Hierarchy, dim: int, real) -> dict:
     nodes, blocks = hierarchy.total_nodes, hierarchy.total_blocks
     size = dim * hierarchy.sizes[-1]
     dense = size * size + size  # the factor, then the coarse right-hand side and solution
-    arrays = {"mg_int": ti.ndarray(ti.i32, len(ints)), "mg_blk": ti.ndarray(mat, blocks),
-              "mg_dinv": ti.ndarray(mat, nodes), "mg_vec": ti.ndarray(vec, (3, nodes)),
-              "mg_dense": ti.ndarray(real, dense)}
+    arrays = {"mg_int": runtime.ndarray(ti.i32, len(ints)), "mg_blk": runtime.ndarray(mat, blocks),
+              "mg_dinv": runtime.ndarray(mat, nodes), "mg_vec": runtime.ndarray(vec, (3, nodes)),
+              "mg_dense": runtime.ndarray(real, dense)}
     arrays["mg_int"].from_numpy(ints)
     return arrays
 

@@ -19,6 +19,7 @@ import functools
 
 import taichi as ti
 
+from .. import runtime
 from .amg_kernels import Multigrid, amg_pack_type
 
 #: Particles per block of the deterministic dot-product reduction.
@@ -62,10 +63,10 @@ def scratch_arrays(capacity: int, dim: int, real) -> dict:
     """Fresh scratch arrays for ``scratch_pack_type`` (zero-filled)."""
     vec, mat = ti.types.vector(dim, real), ti.types.matrix(dim, dim, real)
     blocks = (capacity + BLOCK - 1) // BLOCK
-    return {"cg_vec": ti.ndarray(vec, (3, capacity)), "cg_p": ti.ndarray(vec, capacity),
-            "cg_q": ti.ndarray(vec, capacity), "cg_precond": ti.ndarray(mat, capacity),
-            "cg_w": ti.ndarray(real, (2, capacity)), "cg_part": ti.ndarray(real, (3, max(blocks, len(SCALARS)))),
-            "cg_stats": ti.ndarray(real, len(STATS))}
+    return {"cg_vec": runtime.ndarray(vec, (3, capacity)), "cg_p": runtime.ndarray(vec, capacity),
+            "cg_q": runtime.ndarray(vec, capacity), "cg_precond": runtime.ndarray(mat, capacity),
+            "cg_w": runtime.ndarray(real, (2, capacity)), "cg_part": runtime.ndarray(real, (3, max(blocks, len(SCALARS)))),
+            "cg_stats": runtime.ndarray(real, len(STATS))}
 
 
 #: structure key -> its :class:`CGKernels`.
