@@ -184,7 +184,7 @@ class ImplicitSolver:
     # -- lifetime ----------------------------------------------------------------------------------
     def destroy(self) -> None:
         """Drop the scratch arrays (``World.close`` calls this)."""
-        self._arrays = None
+        self._arrays = self._stats = None
         self._topology = self._hierarchy = self._inv_mass = self._pack = None
         self._multigrid_on = False
 
