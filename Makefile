@@ -21,11 +21,9 @@ $(STAMP): requirements.txt pyproject.toml
 
 venv: $(STAMP)
 
-# pytest exits 5 when it collected no test: that is a failure here, not a pass. Two workers
-# (pytest-xdist), each test file on one of them (its module fixtures built once): a cold-cache run is
-# bound by Taichi's compiler, one core per process (docs/test_timing.md).
+# pytest exits 5 when it collected no test: that is a failure here, not a pass.
 test: $(STAMP)
-	$(PY) -m pytest -q --durations=15 -n 2 --dist loadfile; rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 1; fi; exit $$rc
+	$(PY) -m pytest -q --durations=15; rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 1; fi; exit $$rc
 
 demo: $(STAMP)
 	$(PY) -m scenes.demo $(ARGS)
