@@ -146,7 +146,7 @@ def test_small_worlds_sum_exactly():
     are compiled without the tree) and in a parallel one, the same bits as theta = 0."""
     assert EXACT_MAX ** 2 >= SERIAL_WORK  # a serial world has fewer than EXACT_MAX members
     rng = np.random.default_rng(9)
-    for m in (EXACT_MAX - 8, EXACT_MAX):  # serial (m + m^2 <= SERIAL_WORK), then parallel
+    for m in (100, EXACT_MAX):  # serial (m + m^2 <= SERIAL_WORK), then parallel
         x = rng.uniform(-1, 1, (m, 2))
         q = np.where(np.arange(m) % 2, 1.0, -1.0)
         digests = []
@@ -156,7 +156,7 @@ def test_small_worlds_sum_exactly():
                 ids = world.add_particles(x, charges=q)
                 world.add(tq.Magnetism(ids, k=2e-4, eps=4e-4, theta=theta))
                 world.run(5, DT)
-                assert world.stages.serial == (m < EXACT_MAX)
+                assert world.stages.serial == (m + m * m <= SERIAL_WORK)
                 digests.append((_digest(world), world.energy()["potential"]))
         assert digests[0] == digests[1], m
 

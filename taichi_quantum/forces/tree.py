@@ -57,10 +57,13 @@ AXIS_BITS = {2: 15, 3: 10}
 #: small on a GPU (many threads).
 TILE = {"cpu": 4096}
 GPU_TILE = 256
-#: Up to this many members the tree is never used (theta acts only above it): the exact sum is then
-#: as fast, and a world that small may run serially (``stages.SERIAL_WORK`` = 128^2 pair entries),
-#: whose kernels are then compiled without the tree.
-EXACT_MAX = 128
+#: Up to this many members the tree is never used (theta acts only above it) and none of its code is
+#: compiled: the exact sum is then as fast (1.9 ms a semi-implicit tick at 1,024 charges; the tree
+#: costs about 4.6 us a member at 8,192, docs/report), and the tree inlined into every stage of a
+#: multi-stage integrator makes a kernel far slower to compile (a 144-charge rk4 world: 238 s to
+#: its first frame with the tree compiled, 9.5 s without, cold cache, load ~5). Every serial world
+#: (``stages.SERIAL_WORK`` = 128^2 pair entries) is below it.
+EXACT_MAX = 1024
 #: The charges scene's theta: RMS relative acceleration error <= 1e-3 at its density and law, on
 #: uniform and clustered charges and on the scene's own states (docs/theory.md#the-coulomb-tree;
 #: 0.3 reached 1.05e-3 on the scene's state after 2 s).
