@@ -477,7 +477,8 @@ class App:
                         f"compiling the {self.world.integrator} tick and the drawing kernels ...",
                         "(a cold start takes seconds; later runs load them from Taichi's cache)"])
                 if not a.offscreen:
-                    self.world.max_ticks_per_frame = self.pacer.allowed()  # the wall-time bound
+                    # the wall-time bound, less the energy measurement this frame is expected to take
+                    self.world.max_ticks_per_frame = self.pacer.allowed(self.meter.expected_s())
                 before = self.world.time
                 sim_s = self.simulate(frame_dt)
                 self.sim_dt = self.world.time - before if self.world.time > before else frame_dt
@@ -502,7 +503,7 @@ class App:
             self.recent.frame(clock)
             self.fps = self.recent.fps
             if warm and not a.offscreen:
-                self.pacer.record(self.ticks, sim_s, time.perf_counter() - start)
+                self.pacer.record(self.ticks, sim_s, time.perf_counter() - start, self.energy_ms / 1e3)
             self.record(path, sim_s * 1e3, draw_ms, wall_dt)
             self.frame += 1
             if self.alert is not None and a.offscreen:

@@ -74,12 +74,21 @@ class PairEnergy(ChunkedEnergy):
     share of rows per frame (see :class:`~scenes.pacing.ChunkedEnergy`)."""
 
     TREE_EVERY_S = 1.0
-    TREE_SHARE_MEMBERS = 5000  # members per share of the tree's potential walk (about 20 ms each here)
+    #: members per share of the tree's potential walk: at 20,000 charges on the 2-core test machine a
+    #: share takes about 20 ms, of which about 10 ms rebuild the tree (5,000 took 38 ms: frames of two
+    #: ticks and a share reached 2.5x the median frame)
+    TREE_SHARE_MEMBERS = 2500
 
     def __init__(self, scene):
         super().__init__()
         self.scene = scene
         self._tree = None  # (shares done, shares, snapshot tick_time, snapshot clock, pair potential)
+
+    def expected_s(self) -> float:
+        if not self.scene.tree_on:
+            return super().expected_s()
+        due = self._tree is not None or self.wall is None or time.perf_counter() - self.wall >= self.TREE_EVERY_S
+        return self.cost_s if due else 0.0
 
     def update(self, world, written: bool, offscreen: bool) -> bool:
         if not self.scene.tree_on:

@@ -23,8 +23,10 @@ PACER_SAMPLES = 9  # the tick and frame costs are medians of this many recent fr
 
 class FramePacer:
     """The ticks one window frame may run: as many as fit the frame budget, from the medians of
-    the recent cost of a tick and of the rest of a frame (input, energy, drawing), or as many as
-    fit :data:`SIM_SHARE` of the budget if more; at least one and at most the scene's cap. The
+    the recent cost of a tick and of the rest of a frame (input, drawing), less what the energy
+    meter expects to take in this frame (it measures in some frames only: a median would not see
+    it, and a frame of full ticks plus a measurement would stall), or as many as fit
+    :data:`SIM_SHARE` of the budget if more; at least one and at most the scene's cap. The
     world drops the ticks beyond it and counts them (slow motion), exactly as it does beyond its
     tick cap. Until a tick has been timed a frame runs one."""
 
@@ -41,19 +43,21 @@ class FramePacer:
     def rest_s(self) -> float:
         return statistics.median(self._rest) if self._rest else 0.0
 
-    def allowed(self) -> int:
+    def allowed(self, energy_s: float = 0.0) -> int:
+        """The ticks of a frame whose energy measurement is expected to take ``energy_s`` s."""
         tick = self.tick_s
         if tick is None:
             return 1
         tick = max(tick, 1e-9)
-        fit = max((self.budget_s - self.rest_s) // tick, SIM_SHARE * self.budget_s // tick)
+        fit = max((self.budget_s - self.rest_s - energy_s) // tick, SIM_SHARE * self.budget_s // tick)
         return int(min(self.cap, max(1, fit)))
 
-    def record(self, ticks: int, sim_s: float, frame_s: float) -> None:
-        """A frame ran ``ticks`` ticks in ``sim_s`` s of its ``frame_s`` s (leave out frames that compiled)."""
+    def record(self, ticks: int, sim_s: float, frame_s: float, energy_s: float = 0.0) -> None:
+        """A frame ran ``ticks`` ticks in ``sim_s`` s and measured the energy in ``energy_s`` s of
+        its ``frame_s`` s (leave out frames that compiled)."""
         if ticks > 0:
             self._tick.append(sim_s / ticks)
-        self._rest.append(max(0.0, frame_s - sim_s))
+        self._rest.append(max(0.0, frame_s - sim_s - energy_s))
 
 
 class Recent:
@@ -132,18 +136,21 @@ class EnergyMeter:
     def age(self, now: float) -> float | None:
         return None if self.wall is None else max(0.0, now - self.wall)
 
+    def _due(self, now: float) -> bool:
+        """Whether a window frame at clock ``now`` measures."""
+        cost = self.cost_s
+        self.skipped = cost > self.MOST_S
+        since = math.inf if self.wall is None else now - self.wall
+        return since >= self.RETRY_S if self.skipped else self.every_frame or cost <= self.CHEAP_S or since >= 10 * cost
+
+    def expected_s(self) -> float:
+        """What this window frame's measurement is expected to take (s): 0 when none is due."""
+        return self.cost_s if self._due(time.perf_counter()) else 0.0
+
     def update(self, world, written: bool, offscreen: bool) -> bool:
         """Measure if due; True when ``value`` is new."""
         now = time.perf_counter()
-        if offscreen:
-            due = written
-        else:
-            cost = self.cost_s
-            self.skipped = cost > self.MOST_S
-            since = math.inf if self.wall is None else now - self.wall
-            due = since >= self.RETRY_S if self.skipped else \
-                self.every_frame or cost <= self.CHEAP_S or since >= 10 * cost
-        if not due:
+        if not (written if offscreen else self._due(now)):
             return False
         self.value = world.energy()
         self.at, self.wall = world.tick_time, now
@@ -180,6 +187,9 @@ class ChunkedEnergy(EnergyMeter):
 
     def snapshot(self, world) -> int:
         raise NotImplementedError
+
+    def expected_s(self) -> float:
+        return self.cost_s  # a share every frame
 
     def advance(self, start: int, budget: int) -> int:
         """Sum about ``budget`` more pairs from pair ``start`` on; returns the pairs done so far."""

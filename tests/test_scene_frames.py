@@ -137,6 +137,20 @@ def test_the_pacer_fits_the_ticks_into_the_frame_budget():
     assert p.allowed() == 1  # a tick over the budget: one a frame, never none
 
 
+def test_a_frame_that_measures_the_energy_runs_fewer_ticks():
+    """The energy is measured in some frames only (a tree share, a costly sum now and then): the pacer
+    keeps it out of the rest-of-frame median and takes what the meter expects from that frame's
+    ticks, so a frame of full ticks plus a measurement does not stall (charges at 20,000 reached
+    2.5x the median frame so)."""
+    p = pacing.FramePacer(cap=12, budget_s=0.08)
+    for i in range(9):  # every third frame measured 25 ms of energy
+        p.record(ticks=2, sim_s=0.060, frame_s=0.080 + (0.025 if i % 3 == 0 else 0.0), energy_s=0.025 if i % 3 == 0 else 0.0)
+    assert p.rest_s == pytest.approx(0.020)  # the energy is not counted as drawing
+    assert p.allowed() == 2  # (80 - 20) // 30
+    assert p.allowed(energy_s=0.025) == 1  # (80 - 20 - 25) // 30
+    assert p.allowed(energy_s=1.0) == 1  # never none
+
+
 def test_a_costly_energy_is_measured_rarely_not_never():
     """The world's energy() in a window: every frame while cheap; a measurement over half of
     the frame budget makes it rare (every RETRY_S), and a cheap one again makes it frequent."""
