@@ -44,7 +44,7 @@ from .compile import bench_compile
 from .implicit import bench_implicit
 from .charges_tree import bench_tree, tree_targets
 from .harness import BENCH_INTEGRATORS, Result, Timer, add_run_flags, bench_triad, load_average
-from .workloads import PAIR_WORKLOADS, bench_overhead, bench_pair, bench_small, kernel_profile
+from .workloads import PAIR_WORKLOADS, bench_fast_math, bench_overhead, bench_pair, bench_small, kernel_profile
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "benchmarks.md"
@@ -99,6 +99,9 @@ def parse_args(argv=None):
     p.add_argument("--output", default=None,
                    help="write the Markdown report here (default: docs/benchmarks.md for a full run, none otherwise)")
     p.add_argument("--no-write", action="store_true", help="do not write docs/benchmarks.md")
+    p.add_argument("--fast-math-beside", action="store_true",
+                   help="after the fountain, springs and charges rows, time the engine again under "
+                        "tq.init(fast_math=True) (issue 21's bounds on exact math; on in a full run)")
     args = p.parse_args(argv)
     if args.charges < 2 or args.springs < 2:
         p.error("--charges and --springs must be >= 2")
@@ -106,6 +109,7 @@ def parse_args(argv=None):
     args.workloads = tuple(args.workload or WORKLOADS)
     args.integrators = tuple(dict.fromkeys(args.integrator or BENCH_INTEGRATORS))
     args.profile = args.profile or full
+    args.fast_math_beside = (args.fast_math_beside or full) and not args.fast_math
     args.output = None if args.no_write else (args.output or (str(DOC) if full else None))
     if args.output:
         check_output_file(p, args.output)
@@ -129,6 +133,7 @@ def main(argv=None) -> int:
                 print(json.dumps(asdict(r)), flush=True)
 
     steps = (["triad"] if "triad" in args.workloads else []) + [n for n in PAIR_WORKLOADS if n in args.workloads]
+    steps += ["fast math"] if args.fast_math_beside and set(PAIR_WORKLOADS) & set(args.workloads) else []
     steps += [n for n in ("small", "overhead", "compile", "implicit", "charges-tree") if n in args.workloads]
     steps += ["scenes"] if set(SCENE_WORKLOADS) & set(args.workloads) else []
     with Progress(len(steps)) as progress:
@@ -144,6 +149,14 @@ def main(argv=None) -> int:
                 timers = (Timer(max(3, args.repeats // 2)), Timer(3)) if work.pairs else (timer, np_timer)
                 emit(bench_pair(work, sizes[name], args.integrators, *timers))
                 progress.advance(name)
+        if args.fast_math_beside and any(name in args.workloads for name in PAIR_WORKLOADS):
+            tq.init(arch=args.arch, precision="f32", threads=args.threads, fast_math=True)
+            for name, work in PAIR_WORKLOADS.items():
+                if name in args.workloads:
+                    emit(bench_fast_math(work, sizes[name], args.integrators,
+                                         Timer(max(3, args.repeats // 2)) if work.pairs else timer))
+            tq.init(arch=args.arch, precision="f32", threads=args.threads, fast_math=False)
+            progress.advance("fast math")
         if "small" in args.workloads:
             emit(bench_small(timer, np_timer))
             progress.advance("small")

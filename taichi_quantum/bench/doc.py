@@ -79,7 +79,7 @@ def targets(results) -> list:
         rows.append(("small, RK4: <= 150 µs per tick", f"{sm.value:.1f} µs", sm.value <= 150))
     rows += overhead_targets(results)
     rows += peer_targets(results)
-    rows += compile_targets(results)
+    rows += compile_targets(results) + fast_math_targets(results)
     rows += implicit_targets(results)
     for name in SCENES:
         s = find(results, f"scene:{name}", "scene", kind="target")
@@ -209,6 +209,23 @@ def markdown(results) -> str:
         lines.append(f"| {r.workload} | {r.impl} | {r.integrator} | {r.size} | {fmt(r.value)} | "
                      f"{fmt(r.low)}-{fmt(r.high)} | {r.unit} | {comp} | {notes(r)} |")
     return "\n".join(lines) + "\n"
+
+
+#: Issue 21's bounds on exact math (the default) against fast math, per workload.
+FAST_MATH_BOUND = {"fountain": 1.15, "springs": 1.15, "charges": 1.2}
+
+
+def fast_math_targets(results) -> list:
+    """Issue 21's targets: each engine row under exact math against its ``engine-fast-math`` row
+    of the same run (the old speed, with machine-local bits)."""
+    rows = []
+    for r in results:
+        fast = find(results, r.workload, "engine-fast-math", r.integrator) if r.impl == "engine" else None
+        if fast is not None:
+            bound, ratio = FAST_MATH_BOUND[r.workload], r.value / fast.value
+            rows.append((f"portable bits (issue 21): {r.workload}, {r.integrator}: exact math <= {bound:g}x fast math",
+                         f"{fmt(r.value)} / {fmt(fast.value)} {r.unit} = {ratio:.2f}x", ratio <= bound))
+    return rows
 
 
 def compile_targets(results) -> list:

@@ -88,6 +88,25 @@ def bench_pair(work: PairWorkload, n: int, integrators, timer: Timer, np_timer: 
     return out
 
 
+def bench_fast_math(work: PairWorkload, n: int, integrators, timer: Timer) -> list:
+    """The engine alone on the same world as :func:`bench_pair`, for a runtime made with
+    ``tq.init(fast_math=True)`` (the caller's): rows ``engine-fast-math``, which issue 21's targets
+    set beside the exact-math ``engine`` rows of the same run."""
+    out = []
+    world, _, _ = work.setup(n, integrators[0])
+    with world:
+        x0, v0 = world.positions(), world.velocities()
+        for integrator in integrators:
+            world.integrator = integrator
+            compile_s = compile_world(world)
+            world.respawn(np.arange(world.count), x0, v0)
+            times = timer(lambda: [world.tick(DT) for _ in range(work.ticks)]) / work.ticks
+            out.append(Result(work.name, "engine-fast-math", integrator, work.size(n), work.unit,
+                              *summary(times, work.per_tick(n, integrator)), timer.repeats, compile_s,
+                              extra={"note": "tq.init(fast_math=True): machine-local bits"}))
+    return out
+
+
 def bench_small(timer: Timer, np_timer: Timer) -> list:
     """10 particles with every generator, RK4: the per-tick cost of Python and the kernel launch;
     NumPy is the project's float64 reference, which handles every generator."""
