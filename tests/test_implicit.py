@@ -458,3 +458,19 @@ def test_one_tick_matches_dense_numpy_solve_3d(make_world, rng):
     assert np.allclose(world.velocities().ravel(), v1, rtol=1e-9, atol=1e-10)
     assert np.allclose(world.positions().ravel(), x1, rtol=1e-9, atol=1e-10)
     assert np.array_equal(world.positions()[3], x0[3])
+
+
+def test_solver_z_is_the_stiffness_the_auto_choice_reads():
+    """``World.solver.z`` = h omega_max from the springs' bound (4 k / m for a spring between two
+    masses m): None before a solve, and what "auto" compares with AUTO_Z."""
+    from taichi_quantum.integrators.cg import AUTO_Z
+
+    with tq.World(capacity=2, dim=2, integrator="implicit_euler", gravity_enabled=False) as world:
+        world.add_particles([[0.0, 0.0], [1.0, 0.0]], masses=0.5)
+        spring = tq.Spring([[0, 1]], stiffness=200.0, rest_length=0.5)
+        world.add(spring)
+        assert world.solver.z is None
+        world.run(1, 0.01)
+        assert world.solver.z == pytest.approx(0.01 * math.sqrt(4 * 200.0 / 0.5))
+        spring.stiffness = 2e6
+        assert world.solver.z == pytest.approx(0.01 * math.sqrt(4 * 2e6 / 0.5)) and world.solver.z > AUTO_Z

@@ -91,8 +91,9 @@ class ImplicitSolver:
         self.preconditioner = preconditioner
         # the multigrid topology of the last solve: for which (stages, particle count), its Hierarchy
         # (None where the V-cycle cannot apply), the host's inv_mass, and its argument pack once used
-        self._topology = self._hierarchy = self._inv_mass = self._pack = None
+        self._topology = self._hierarchy = self._inv_mass = self._pack = self._last = None
         self._multigrid_on = False  # whether the last solve used the V-cycle
+        self._last = None  # (stages, particles, h) of the last solve, for ``z``
         self.iterations = 0  #: CG iterations of the last implicit tick
         self.residual = 0.0  #: relative residual reached by the last implicit tick
         self.converged = True  #: whether the last implicit tick reached the tolerance
@@ -152,6 +153,19 @@ class ImplicitSolver:
         """Node counts of the multigrid levels the last solve used, finest first (() for block Jacobi)."""
         return tuple(self._hierarchy.sizes) if self._multigrid_on else ()
 
+    @property
+    def z(self) -> float | None:
+        """How stiff the last solve's system is: ``z = h omega_max``, with ``omega_max^2`` the springs'
+        bound on the largest eigenvalue of ``M^-1 K`` (``max_frequency_squared``, at the springs'
+        current parameters); ``"auto"`` takes the V-cycle above ``AUTO_Z``. None before a solve."""
+        return None if self._last is None else self._stiffness(*self._last)
+
+    @staticmethod
+    def _stiffness(stages, n: int, h: float, inv_mass=None) -> float:
+        inv_mass = stages.data.inv_mass.to_numpy()[:n] if inv_mass is None else inv_mass
+        return h * math.sqrt(sum(g.max_frequency_squared(inv_mass) for g in stages.generators
+                                 if hasattr(g, "jacobian_apply")))
+
     # -- snapshots ---------------------------------------------------------------------------------
     #: The settings, then the last-tick statistics (restored too, so a restored world reads the
     #: same numbers before its next tick).
@@ -206,6 +220,7 @@ class ImplicitSolver:
             self._allocate(stages.state)
         serial = stages.serial or (RUNTIME.arch == "cpu" and stages.state.capacity <= CG_SERIAL_MAX)
         d, c, n, h = stages.solver_data, self._arrays, ctx.n, ctx.dt
+        self._last = (stages, n, h)
         m, multigrid = self._multigrid(stages, n, serial, h)
         kern = cg_kernels(stages.code, serial, multigrid)
         raising = int(self._on_failure == "raise")
@@ -235,9 +250,7 @@ class ImplicitSolver:
             self._inv_mass = stages.data.inv_mass.to_numpy()[:n] if hierarchy is not None else None
         on = self._hierarchy is not None and self._preconditioner != "jacobi"
         if on and self._preconditioner == "auto":
-            omega2 = sum(g.max_frequency_squared(self._inv_mass) for g in stages.generators
-                         if hasattr(g, "jacobian_apply"))
-            on = h * math.sqrt(omega2) > AUTO_Z
+            on = self._stiffness(stages, n, h, self._inv_mass) > AUTO_Z
         if on and self._pack is None:
             state = stages.state
             self._pack = amg_pack_type(state.dim, state.real)(**amg_arrays(self._hierarchy, state.dim, state.real))

@@ -7,7 +7,8 @@ once and reused: for each preconditioner of ``PRECONDITIONERS`` and each stiffne
 ``cfg.implicit_stiffness`` (k/m, both spring generators) the sheet is respawned to its initial state,
 ticked once untimed (it compiles the kernel, with or without the V-cycle, and builds the hierarchy
 once per topology), then ``cfg.implicit_ticks`` ticks one ``run(1)`` at a time, each timed and its
-iterations read. Block Jacobi's iterations grow with z = h sqrt(4 k / m); the V-cycle's should not.
+iterations read, with the solver's ``z`` (``World.solver.z``: h times the springs' bound on the largest
+frequency). Block Jacobi's iterations grow with z; the V-cycle's should not.
 """
 from __future__ import annotations
 
@@ -58,7 +59,7 @@ def implicit_cost_study(cfg, progress) -> list[dict]:
                         iterations.append(world.solver.iterations)
                         converged += world.solver.converged
                     rows.append({"preconditioner": name, "side": side, "particles": world.count, "k_per_m": k,
-                                 "z": DT * (4 * k) ** 0.5, "used": used,
+                                 "z": world.solver.z, "used": used,
                                  "ms_per_tick": statistics.median(times), "ms_min": min(times),
                                  "iterations_mean": statistics.fmean(iterations),
                                  "iterations_max": max(iterations), "converged": converged, "ticks": ticks})
@@ -108,8 +109,8 @@ def implicit_cost_section(rows: list[dict]) -> list[str]:
             + ", ".join(f"{growth(n, 'ms_per_tick')}x with {n}" for n in names)
             + ", the iterations " + ", ".join(f"{growth(n, 'iterations_mean')}x" for n in names) + ". "
             "Theory: block Jacobi leaves CG's iterations growing as the square root of the condition number, "
-            "about z = h sqrt(4 k / m); a smoothed-aggregation V-cycle treats the smooth, stiff modes on its coarse "
+            "about z = h omega_max (`World.solver.z`, from the springs' bound on the largest frequency); a smoothed-aggregation V-cycle treats the smooth, stiff modes on its coarse "
             "levels, so its iterations stay nearly flat in the stiffness and the size "
             f"({theory_link('the-multigrid-preconditioner', 'The multigrid preconditioner')}).", "",
-            table(["k/m (1/s^2)", "z = h sqrt(4k/m)"] + [f"{n}: ms/tick, iterations" for n in names], body), "",
+            table(["k/m (1/s^2)", "z = h omega_max"] + [f"{n}: ms/tick, iterations" for n in names], body), "",
             "![implicit cost](implicit_cost.png)", ""]
