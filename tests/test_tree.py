@@ -111,6 +111,34 @@ def test_tree_error_within_the_documented_bound(make_world, dim, kind, sign):
     assert np.abs(exact[sample] - ref).max() <= 1e-10 * np.abs(ref).max()
 
 
+@pytest.mark.parametrize("integrator", ["rk4", "forest_ruth"])
+def test_multi_stage_ticks_follow_the_oracle_with_the_tree_compiled_once(make_world, integrator):
+    """A tree world's tick is split (integrators/stages.py): the tree's prepare is one kernel, run
+    between segments of the body, instead of a copy inlined per force evaluation. RK4's four
+    evaluations and Forest-Ruth's three are the body's boundaries, and three ticks follow the
+    float64 oracle (exact sums) to well within the tree's error at theta = 0.3: a segment missing,
+    repeated or run at the wrong row would be off by the whole step."""
+    from taichi_quantum.integrators import REGISTRY
+    from taichi_quantum.reference import Reference
+
+    rng = np.random.default_rng(3)
+    n = EXACT_MAX + 76
+    x, v = rng.uniform(-1, 1, (n, 2)), 0.3 * rng.normal(size=(n, 2))
+    world, gen = _charge_world(make_world, x, np.where(np.arange(n) % 2 == 0, 1.0, -1.0), SCENE_THETA)
+    world.respawn(np.arange(n), x, v)
+    world.integrator = integrator
+    ref = Reference.from_world(world)
+    for _ in range(3):
+        world.tick(0.01)
+        ref.tick(0.01)
+    moved, ref_moved = world.positions() - x, ref.x - x
+    assert np.sqrt(np.mean((moved - ref_moved) ** 2) / np.mean(ref_moved ** 2)) < 1e-3
+    dv, ref_dv = world.velocities() - v, ref.velocities() - v
+    assert np.sqrt(np.mean((dv - ref_dv) ** 2) / np.mean(ref_dv ** 2)) < 1e-2  # the tree's RMS force error
+    kernels = REGISTRY[integrator].tick_kernels(world.stages.code)
+    assert world.stages.code.split and kernels.boundaries == {"rk4": [0, 1, 2, 3], "forest_ruth": [0, 0, 0]}[integrator]
+
+
 def test_more_accurate_with_smaller_theta(make_world):
     x, q = charges(2000, 2, "uniform", seed=6)
     world, gen = _charge_world(make_world, x, q, 0.0)

@@ -142,6 +142,11 @@ class ForceGenerator:
     #: such forces need all positions of a stage to be final before anyone moves.
     coupled = False
 
+    #: True when ``prepare`` is too big to inline at every force evaluation of a tick (the Coulomb
+    #: tree's build and walk): a parallel tick then runs every generator's ``prepare`` as one kernel
+    #: of its own, compiled once per structure, between segments of the tick (``TickKernels``).
+    prepare_in_own_kernel = False
+
     #: True when the force depends on the particle's velocity (drag): integrators that need the
     #: velocity at the positions' time (Forest-Ruth's symmetric kicks) then iterate for it.
     velocity_dependent = False

@@ -189,6 +189,13 @@ class Magnetism(CoulombLaw, CoulombTree):
             self.build_tree(d, 0, serial)
             self.tree_walk(d, serial, True)
 
+    @property
+    def prepare_in_own_kernel(self) -> bool:
+        """With the tree compiled, ``prepare`` holds its build and walk (hundreds of loops): compiled
+        once in the tick's prepare kernel instead of once per stage (rk4 inlined it four times: a
+        2,000-charge world took 92 s to its first tick against 24 s for semi-implicit Euler)."""
+        return self.tree_compiled
+
     def lane_arrays(self, p):
         """The per-coordinate position arrays of the view ``p`` (Python scope, under ``ti.static``)."""
         return tuple(getattr(p, name) for name in LANE_AXES[:self._dim])

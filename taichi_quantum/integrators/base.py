@@ -15,8 +15,9 @@ An integrator is one class in one file. It declares
 The base class turns the body into kernels, compiled once per structure and integrator (cached in
 ``TICK_KERNELS``, whichever world asks first): in a serial world one kernel runs any number of ticks
 in an in-kernel loop (one launch for a whole ``run``); otherwise each launch runs one tick, its stages
-consecutive top-level parallel loops (a tick loop inside a kernel would run them serially). The same
-compiled body runs whether a tick comes
+consecutive top-level parallel loops (a tick loop inside a kernel would run them serially), or in a
+split structure (the Coulomb tree: ``stages`` module docstring) a few launches, the body's segments
+and the structure's prepare kernel between them. The same compiled body runs whether a tick comes
 alone or in a batch, so ``run(k)`` and ``k`` calls of ``tick`` give the same bits. Integrators that
 keep a cache (Verlet's acceleration, leapfrog's velocity lead) own it: the world only tells them
 when the forces or the state change (``invalidate``).
@@ -191,3 +192,34 @@ class TickKernels:
             owner.body(code, d, n, dt, damp)
 
         self.run_serial, self.run_parallel = run_serial, run_parallel
+        if code.split:
+            self.run_parallel = self._run_split
+            self._code, self._owner = code, owner
+            self._segments: list = []  # segment k's kernel, made on first use
+            self.boundaries: list = []  # the row of each prepare of the tick, recorded by a trace
+
+    def _segment(self, k: int):
+        """Segment ``k`` of a split tick: the body's stages after its k-th prepare and before the next."""
+        while len(self._segments) <= k:
+            self._segments.append(self._make_segment(len(self._segments)))
+        return self._segments[k]
+
+    def _make_segment(self, k: int):
+        code, owner, boundaries, Pack = self._code, self._owner, self.boundaries, self._code.pack_type
+
+        @ti.kernel
+        def segment(d: Pack, n: ti.i32, dt: float, damp: float):
+            ti.static(code.begin_segment(k, boundaries))
+            owner.body(code, d, n, dt, damp)
+            ti.static(code.end_segment())
+
+        return segment
+
+    def _run_split(self, d, n: int, dt: float, damp: float) -> None:
+        """One split tick (``stages`` module docstring): segment 0, then for each prepare of the
+        body the prepare kernel at its row and the next segment. Segment 0's first launch traces
+        the body and so records the boundaries."""
+        self._segment(0)(d, n, dt, damp)
+        for k, s in enumerate(tuple(self.boundaries)):
+            self._code.prepare_kernel(d, s)
+            self._segment(k + 1)(d, n, dt, damp)

@@ -88,10 +88,11 @@ class ForestRuth(CachedAcceleration):
             for k in ti.static(range(3)):
                 st.position_drift(d, n, ti.static(DRIFTS[k]) * dt, damp, False)
                 st.prepare(d, 0)
-                ti.loop_config(serialize=st.serial)
-                for i in range(n):
-                    c = ti.static(KICKS[k]) * dt
-                    ai = self.kick_accel(st, d, i, d.x[0, i], d.v[0, i], d.a[0, i], c)
-                    d.a[0, i] = ai
-                    d.v[0, i] += c * ai
+                if ti.static(st.emitting()):
+                    ti.loop_config(serialize=st.serial)
+                    for i in range(n):
+                        c = ti.static(KICKS[k]) * dt
+                        ai = self.kick_accel(st, d, i, d.x[0, i], d.v[0, i], d.a[0, i], c)
+                        d.a[0, i] = ai
+                        d.v[0, i] += c * ai
             st.position_drift(d, n, ti.static(DRIFTS[3]) * dt, damp, True)

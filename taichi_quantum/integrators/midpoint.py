@@ -35,8 +35,9 @@ class Midpoint(Integrator):
     def body(self, st: ti.template(), d: ti.template(), n, dt, damp):
         st.euler_to(d, n, 0, dt / 2)
         st.prepare(d, 1)
-        ti.loop_config(serialize=st.serial)
-        for i in range(n):
-            a1 = st.accel(d, i, d.x[1, i], d.v[1, i], 1)
-            d.x[0, i] += dt * d.v[1, i]
-            d.v[0, i] = damp * (d.v[0, i] + dt * a1)
+        if ti.static(st.emitting()):
+            ti.loop_config(serialize=st.serial)
+            for i in range(n):
+                a1 = st.accel(d, i, d.x[1, i], d.v[1, i], 1)
+                d.x[0, i] += dt * d.v[1, i]
+                d.v[0, i] = damp * (d.v[0, i] + dt * a1)

@@ -40,8 +40,9 @@ class RK4(Integrator):
             st.euler_to(d, n, 1, dt / 2)
             st.euler_to(d, n, 2, dt)
             st.prepare(d, 3)
-            ti.loop_config(serialize=st.serial)
-            for i in range(n):
-                a3 = st.accel(d, i, d.x[3, i], d.v[3, i], 3)
-                d.x[0, i] += dt / 6 * (d.v[0, i] + 2 * d.v[1, i] + 2 * d.v[2, i] + d.v[3, i])
-                d.v[0, i] = damp * (d.v[0, i] + dt / 6 * (d.a[0, i] + 2 * d.a[1, i] + 2 * d.a[2, i] + a3))
+            if ti.static(st.emitting()):
+                ti.loop_config(serialize=st.serial)
+                for i in range(n):
+                    a3 = st.accel(d, i, d.x[3, i], d.v[3, i], 3)
+                    d.x[0, i] += dt / 6 * (d.v[0, i] + 2 * d.v[1, i] + 2 * d.v[2, i] + d.v[3, i])
+                    d.v[0, i] = damp * (d.v[0, i] + dt / 6 * (d.a[0, i] + 2 * d.a[1, i] + 2 * d.a[2, i] + a3))

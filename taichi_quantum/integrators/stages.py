@@ -26,6 +26,16 @@ size, any parameters) reuses its compiled kernels; a new process finds them in T
 A world's data are its ndarrays, gathered into one argument pack ``d`` (state arrays by their own
 names, generator ``j``'s as ``gj_<name>``) and passed to every kernel; :class:`Stages` is one
 world's pair of code and pack.
+
+``split`` (a parallel world with a generator whose ``prepare`` is big, ``prepare_in_own_kernel``:
+the Coulomb tree's build and walk). Inlined, each force evaluation of a tick would compile its own
+copy of it (RK4: four). A split tick is a few launches instead: ``prepare_kernel(d, s)`` runs every
+generator's ``prepare`` at row ``s`` (``s`` a run-time argument: one compile per structure, shared by
+every integrator), and the integrator's body is compiled into segments, the stages between two
+prepares each (see ``integrators.base.TickKernels``). Tracing a segment (``begin_segment``) makes
+``prepare`` a boundary that only records its row, and the stages' loops are emitted in the segment
+they belong to (``emitting``); the arithmetic and its order are those of the inlined tick, so are the
+bits.
 """
 
 import taichi as ti
@@ -80,6 +90,8 @@ class Stages:
     # -- helper kernels outside the tick ----------------------------------------------------------
     def fill_accelerations(self, n: int) -> None:
         """Fill the acceleration cache a[0] = A(x, v) (Verlet, leapfrog, Forest-Ruth after a change)."""
+        if self.code.split:
+            self.code.prepare_kernel(self.data, 0)
         self.code.fill_accelerations(self.data, n)
 
     def kick(self, n: int, c: float) -> None:
@@ -106,6 +118,8 @@ class StageCode:
         self.real, self.dim, self.serial = state.real, state.dim, serial
         self.generators = tuple(gen.code_twin(f"g{j}", serial) for j, gen in enumerate(generators))
         self.fused = not any(g.coupled for g in generators)
+        self.split = not serial and any(g.prepare_in_own_kernel for g in self.generators)
+        self._segment, self._cursor, self._marks = None, 0, []  # the segment being traced (split only)
         self.velocity_dependent = any(g.velocity_dependent for g in generators)
         types = ParticleState.member_types(state.dim, state.real)
         solver_types = dict(types)
@@ -137,58 +151,89 @@ class StageCode:
         return acc
 
     @ti.func
-    def prepare(self, d: ti.template(), s):
+    def prepare(self, d: ti.template(), s: ti.template()):
         """Every generator's ``prepare(s)`` (springs: each spring's force once, in a parallel loop
-        over the springs): called before each coupled loop that evaluates ``accel`` at row s."""
-        for gen in ti.static(self.generators):
-            gen.prepare(d, s, self.serial)
+        over the springs): called before each coupled loop that evaluates ``accel`` at row s. In a
+        segment's trace, a boundary: the tick launches ``prepare_kernel(d, s)`` here."""
+        if ti.static(self.in_segment()):
+            ti.static(self._boundary(s))
+        else:
+            for gen in ti.static(self.generators):
+                gen.prepare(d, s, self.serial)
+
+    # -- the segments of a split tick (Python, evaluated while a kernel is traced) ------------------
+    def begin_segment(self, k: int | None, marks: list) -> None:
+        """Trace segment ``k`` of a tick (None: the whole tick, inlined); ``marks`` receives the row
+        of every boundary, in order."""
+        marks.clear()
+        self._segment, self._cursor, self._marks = k, 0, marks
+
+    def end_segment(self) -> None:
+        self._segment, self._cursor, self._marks = None, 0, []
+
+    def _boundary(self, s: int) -> None:
+        self._cursor += 1
+        self._marks.append(s)
+
+    def in_segment(self) -> bool:
+        """Whether a segment of a split tick is being traced."""
+        return self._segment is not None
+
+    def emitting(self) -> bool:
+        """Whether the stage being traced belongs to this kernel: always, except in a segment's
+        trace, where only the stages after the segment's boundary and before the next one do."""
+        return self._segment is None or self._segment == self._cursor
 
     # -- stages (each a parallel loop over the particles) ---------------------------------------
     @ti.func
-    def accelerations(self, d: ti.template(), n, s):
+    def accelerations(self, d: ti.template(), n, s: ti.template()):
         """a[s] = A(x[s], v[s])."""
         self.prepare(d, s)
-        ti.loop_config(serialize=self.serial)
-        for i in range(n):
-            d.a[s, i] = self.accel(d, i, d.x[s, i], d.v[s, i], s)
+        if ti.static(self.emitting()):
+            ti.loop_config(serialize=self.serial)
+            for i in range(n):
+                d.a[s, i] = self.accel(d, i, d.x[s, i], d.v[s, i], s)
 
     @ti.func
-    def euler_to(self, d: ti.template(), n, s, h):
+    def euler_to(self, d: ti.template(), n, s: ti.template(), h):
         """a[s] at stage s, then Euler from the base state by h to stage s + 1. The positions
         written (row s + 1) are not the ones read (row s), so this is race-free in one loop."""
         self.prepare(d, s)
-        ti.loop_config(serialize=self.serial)
-        for i in range(n):
-            ai = self.accel(d, i, d.x[s, i], d.v[s, i], s)
-            d.a[s, i] = ai
-            d.x[s + 1, i] = d.x[0, i] + h * d.v[s, i]
-            d.v[s + 1, i] = d.v[0, i] + h * ai
+        if ti.static(self.emitting()):
+            ti.loop_config(serialize=self.serial)
+            for i in range(n):
+                ai = self.accel(d, i, d.x[s, i], d.v[s, i], s)
+                d.a[s, i] = ai
+                d.x[s + 1, i] = d.x[0, i] + h * d.v[s, i]
+                d.v[s + 1, i] = d.v[0, i] + h * ai
 
     @ti.func
     def euler_update(self, d: ti.template(), n, dt, damp, semi: ti.template()):
         """Explicit (``semi`` False: x with the old v) or semi-implicit (x with the new v) Euler
         from a[0] (computed in the same loop when ``fused``), then v *= damp."""
-        ti.loop_config(serialize=self.serial)
-        for i in range(n):
-            xi, vi = d.x[0, i], d.v[0, i]
-            ai = self.accel(d, i, xi, vi, 0) if ti.static(self.fused) else d.a[0, i]
-            if ti.static(semi):
-                vi += dt * ai
-                xi += dt * vi
-            else:
-                xi += dt * vi
-                vi += dt * ai
-            d.x[0, i] = xi
-            d.v[0, i] = damp * vi
+        if ti.static(self.emitting()):
+            ti.loop_config(serialize=self.serial)
+            for i in range(n):
+                xi, vi = d.x[0, i], d.v[0, i]
+                ai = self.accel(d, i, xi, vi, 0) if ti.static(self.fused) else d.a[0, i]
+                if ti.static(semi):
+                    vi += dt * ai
+                    xi += dt * vi
+                else:
+                    xi += dt * vi
+                    vi += dt * ai
+                d.x[0, i] = xi
+                d.v[0, i] = damp * vi
 
     @ti.func
     def drift(self, d: ti.template(), n, h, kick):
         """v += kick * a (the cached acceleration), then x += h v."""
-        ti.loop_config(serialize=self.serial)
-        for i in range(n):
-            vi = d.v[0, i] + kick * d.a[0, i]
-            d.v[0, i] = vi
-            d.x[0, i] += h * vi
+        if ti.static(self.emitting()):
+            ti.loop_config(serialize=self.serial)
+            for i in range(n):
+                vi = d.v[0, i] + kick * d.a[0, i]
+                d.v[0, i] = vi
+                d.x[0, i] += h * vi
 
     @ti.func
     def accel_kick(self, d: ti.template(), n, kick, predict, damp):
@@ -196,33 +241,36 @@ class StageCode:
         here; velocity-dependent forces (drag) see it extrapolated to x's time with the cached
         acceleration: O(h^2) instead of O(h). Position-only forces ignore the velocity."""
         self.prepare(d, 0)
-        ti.loop_config(serialize=self.serial)
-        for i in range(n):
-            ai = self.accel(d, i, d.x[0, i], d.v[0, i] + predict * d.a[0, i], 0)
-            d.a[0, i] = ai
-            d.v[0, i] = damp * (d.v[0, i] + kick * ai)
+        if ti.static(self.emitting()):
+            ti.loop_config(serialize=self.serial)
+            for i in range(n):
+                ai = self.accel(d, i, d.x[0, i], d.v[0, i] + predict * d.a[0, i], 0)
+                d.a[0, i] = ai
+                d.v[0, i] = damp * (d.v[0, i] + kick * ai)
 
     @ti.func
     def drift_accel_kick(self, d: ti.template(), n, h, kick0, kick1, predict, damp):
         """drift and accel_kick in one loop, for per-particle forces only (``fused``)."""
-        ti.loop_config(serialize=self.serial)
-        for i in range(n):
-            a_old = d.a[0, i]
-            vi = d.v[0, i] + kick0 * a_old
-            xi = d.x[0, i] + h * vi
-            ai = self.accel(d, i, xi, vi + predict * a_old, 0)
-            d.x[0, i] = xi
-            d.a[0, i] = ai
-            d.v[0, i] = damp * (vi + kick1 * ai)
+        if ti.static(self.emitting()):
+            ti.loop_config(serialize=self.serial)
+            for i in range(n):
+                a_old = d.a[0, i]
+                vi = d.v[0, i] + kick0 * a_old
+                xi = d.x[0, i] + h * vi
+                ai = self.accel(d, i, xi, vi + predict * a_old, 0)
+                d.x[0, i] = xi
+                d.a[0, i] = ai
+                d.v[0, i] = damp * (vi + kick1 * ai)
 
     @ti.func
     def position_drift(self, d: ti.template(), n, h, damp, last: ti.template()):
         """x += h v; in the ``last`` drift of a tick also v *= damp."""
-        ti.loop_config(serialize=self.serial)
-        for i in range(n):
-            d.x[0, i] += h * d.v[0, i]
-            if ti.static(last):
-                d.v[0, i] = damp * d.v[0, i]
+        if ti.static(self.emitting()):
+            ti.loop_config(serialize=self.serial)
+            for i in range(n):
+                d.x[0, i] += h * d.v[0, i]
+                if ti.static(last):
+                    d.v[0, i] = damp * d.v[0, i]
 
     @ti.func
     def non_finite(self, value):
@@ -237,7 +285,9 @@ class StageCode:
 
         @ti.kernel
         def fill_accelerations(d: Pack, n: ti.i32):
+            ti.static(code.begin_segment(1 if code.split else None, []))  # split: after prepare_kernel(d, 0)
             code.accelerations(d, n, 0)
+            ti.static(code.end_segment())
 
         @ti.kernel
         def kick(d: Pack, n: ti.i32, c: float):
@@ -274,5 +324,12 @@ class StageCode:
                     ti.atomic_min(first, i)
             return first
 
+        if self.split:
+            @ti.kernel
+            def prepare_kernel(d: Pack, s: ti.i32):
+                for gen in ti.static(code.generators):
+                    gen.prepare(d, s, code.serial)
+
+            self.prepare_kernel = prepare_kernel
         self.fill_accelerations, self.kick, self.energy = fill_accelerations, kick, energy
         self.first_non_finite = first_non_finite
