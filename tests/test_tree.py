@@ -136,7 +136,10 @@ def test_multi_stage_ticks_follow_the_oracle_with_the_tree_compiled_once(make_wo
     dv, ref_dv = world.velocities() - v, ref.velocities() - v
     assert np.sqrt(np.mean((dv - ref_dv) ** 2) / np.mean(ref_dv ** 2)) < 1e-2  # the tree's RMS force error
     kernels = REGISTRY[integrator].tick_kernels(world.stages.code)
-    assert world.stages.code.split and kernels.boundaries == {"rk4": [0, 1, 2, 3], "forest_ruth": [0, 0, 0]}[integrator]
+    assert world.stages.code.split and kernels.trace.boundaries == {"rk4": [0, 1, 2, 3], "forest_ruth": [0, 0, 0]}[integrator]
+    # RK4's body starts with a prepare: its first segment is empty and not launched; Forest-Ruth's drifts first
+    assert kernels.trace.filled == {"rk4": {0: False, 1: True, 2: True, 3: True, 4: True},
+                                    "forest_ruth": {0: True, 1: True, 2: True, 3: True}}[integrator]
 
 
 def test_more_accurate_with_smaller_theta(make_world):

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import taichi as ti
 
 from . import theory
-from .stages import StageCode, Stages
+from .stages import SegmentTrace, StageCode, Stages
 
 
 @dataclass(frozen=True)
@@ -196,7 +196,7 @@ class TickKernels:
             self.run_parallel = self._run_split
             self._code, self._owner = code, owner
             self._segments: list = []  # segment k's kernel, made on first use
-            self.boundaries: list = []  # the row of each prepare of the tick, recorded by a trace
+            self.trace = SegmentTrace()  # the body's prepares, recorded by a segment's trace
 
     def _segment(self, k: int):
         """Segment ``k`` of a split tick: the body's stages after its k-th prepare and before the next."""
@@ -205,11 +205,11 @@ class TickKernels:
         return self._segments[k]
 
     def _make_segment(self, k: int):
-        code, owner, boundaries, Pack = self._code, self._owner, self.boundaries, self._code.pack_type
+        code, owner, trace, Pack = self._code, self._owner, self.trace, self._code.pack_type
 
         @ti.kernel
         def segment(d: Pack, n: ti.i32, dt: float, damp: float):
-            ti.static(code.begin_segment(k, boundaries))
+            ti.static(code.begin_segment(k, trace))
             owner.body(code, d, n, dt, damp)
             ti.static(code.end_segment())
 
@@ -218,8 +218,14 @@ class TickKernels:
     def _run_split(self, d, n: int, dt: float, damp: float) -> None:
         """One split tick (``stages`` module docstring): segment 0, then for each prepare of the
         body the prepare kernel at its row and the next segment. Segment 0's first launch traces
-        the body and so records the boundaries."""
-        self._segment(0)(d, n, dt, damp)
-        for k, s in enumerate(tuple(self.boundaries)):
+        the body and so records the boundaries; a segment found empty (a body that starts with a
+        prepare) is not launched again (a launch of the world's pack costs about 0.7 ms at 20,000
+        charges here)."""
+        self._launch(0, d, n, dt, damp)
+        for k, s in enumerate(tuple(self.trace.boundaries)):
             self._code.prepare_kernel(d, s)
-            self._segment(k + 1)(d, n, dt, damp)
+            self._launch(k + 1, d, n, dt, damp)
+
+    def _launch(self, k: int, *args) -> None:
+        if self.trace.filled.get(k, True):  # not traced yet: its first launch traces it
+            self._segment(k)(*args)

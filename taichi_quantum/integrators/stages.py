@@ -109,6 +109,15 @@ class Stages:
 
 
 @ti.data_oriented
+class SegmentTrace:
+    """What tracing the segments of one split tick found: the row of each of the body's prepares, in
+    order, and which segments hold a stage (``filled``; an empty one need not be launched)."""
+
+    def __init__(self):
+        self.boundaries: list[int] = []
+        self.filled: dict[int, bool] = {}
+
+
 class StageCode:
     """The stage functions and the helper kernels of one structure, specialised for its generator
     kinds (from their code twins); every kernel takes the world's pack ``d`` first."""
@@ -119,7 +128,7 @@ class StageCode:
         self.generators = tuple(gen.code_twin(f"g{j}", serial) for j, gen in enumerate(generators))
         self.fused = not any(g.coupled for g in generators)
         self.split = not serial and any(g.prepare_in_own_kernel for g in self.generators)
-        self._segment, self._cursor, self._marks = None, 0, []  # the segment being traced (split only)
+        self._segment, self._cursor, self._trace = None, 0, None  # the segment being traced (split only)
         self.velocity_dependent = any(g.velocity_dependent for g in generators)
         types = ParticleState.member_types(state.dim, state.real)
         solver_types = dict(types)
@@ -162,18 +171,23 @@ class StageCode:
                 gen.prepare(d, s, self.serial)
 
     # -- the segments of a split tick (Python, evaluated while a kernel is traced) ------------------
-    def begin_segment(self, k: int | None, marks: list) -> None:
-        """Trace segment ``k`` of a tick (None: the whole tick, inlined); ``marks`` receives the row
-        of every boundary, in order."""
-        marks.clear()
-        self._segment, self._cursor, self._marks = k, 0, marks
+    def begin_segment(self, k: int, trace: "SegmentTrace") -> None:
+        """Trace segment ``k`` of a split tick into ``trace``."""
+        trace.boundaries.clear()
+        trace.filled[k] = False
+        self._segment, self._cursor, self._trace = k, 0, trace
+
+    def begin_fill(self) -> None:
+        """Trace ``fill_accelerations``: in a split structure the segment after ``prepare_kernel(d, 0)``."""
+        if self.split:
+            self.begin_segment(1, SegmentTrace())
 
     def end_segment(self) -> None:
-        self._segment, self._cursor, self._marks = None, 0, []
+        self._segment, self._cursor, self._trace = None, 0, None
 
     def _boundary(self, s: int) -> None:
         self._cursor += 1
-        self._marks.append(s)
+        self._trace.boundaries.append(s)
 
     def in_segment(self) -> bool:
         """Whether a segment of a split tick is being traced."""
@@ -182,7 +196,12 @@ class StageCode:
     def emitting(self) -> bool:
         """Whether the stage being traced belongs to this kernel: always, except in a segment's
         trace, where only the stages after the segment's boundary and before the next one do."""
-        return self._segment is None or self._segment == self._cursor
+        if self._segment is None:
+            return True
+        if self._segment == self._cursor:
+            self._trace.filled[self._segment] = True
+            return True
+        return False
 
     # -- stages (each a parallel loop over the particles) ---------------------------------------
     @ti.func
@@ -285,7 +304,7 @@ class StageCode:
 
         @ti.kernel
         def fill_accelerations(d: Pack, n: ti.i32):
-            ti.static(code.begin_segment(1 if code.split else None, []))  # split: after prepare_kernel(d, 0)
+            ti.static(code.begin_fill())
             code.accelerations(d, n, 0)
             ti.static(code.end_segment())
 
