@@ -59,9 +59,8 @@ TILE = {"cpu": 4096}
 GPU_TILE = 256
 #: Up to this many members the tree is never used (theta acts only above it) and none of its code is
 #: compiled: the exact sum is then as fast (1.9 ms a semi-implicit tick at 1,024 charges; the tree
-#: costs about 4.6 us a member at 8,192, docs/report), and the tree inlined into every stage of a
-#: multi-stage integrator makes a kernel far slower to compile (a 144-charge rk4 world: 238 s to
-#: its first frame with the tree compiled, 9.5 s without, cold cache, load ~5). Every serial world
+#: costs about 4.6 us a member at 8,192, docs/report), and compiling the tree costs seconds (once
+#: per structure: a tree world's tick is split, ``integrators/stages.py``). Every serial world
 #: (``stages.SERIAL_WORK`` = 128^2 pair entries) is below it.
 EXACT_MAX = 1024
 #: The charges scene's theta: RMS relative acceleration error <= 1e-3 at its density and law, on
