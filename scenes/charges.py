@@ -4,9 +4,10 @@ that the user charges positive (left button, +), negative (right button, -) or u
 button, 0). Damping lets the system settle; walls at the border of a square box keep the particles
 in view (the box stays put when the window is resized or the HUD moves).
 
-The pairs are summed by ``Magnetism``'s Coulomb tree at ``--theta`` (default ``SCENE_THETA`` = 0.3,
-an RMS force error of at most 1e-3, docs/theory.md#the-coulomb-tree; the HUD's slider sets it, 0 is
-the exact sum over all pairs). The HUD's energy is then the world's ``energy()``, from the same tree
+Above ``EXACT_MAX`` (2,048) charges the pairs are summed by ``Magnetism``'s Coulomb tree at
+``--theta`` (default ``SCENE_THETA`` = 0.25, an RMS force error of at most 1e-3,
+docs/theory.md#the-coulomb-tree; the HUD's slider sets it, 0 is the exact sum over all pairs); the
+default 2,000 are summed exactly (as fast there, and no tree to compile). The HUD's energy is then the world's ``energy()``, from the same tree
 (about one force evaluation). At theta = 0 it sums all pairs, which costs far more than a tick (2.2 s
 at 8,000 charges, a tick 45 ms): :class:`PairEnergy` then measures it a share of the pairs per frame
 from a snapshot of the state, so no frame stalls, and the HUD says how old it is.

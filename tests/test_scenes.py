@@ -551,7 +551,7 @@ class ThetaGui:
 def test_charges_hud_slider_sets_theta():
     """The HUD's theta slider switches the pairs between the tree and the exact sum (an array
     write), and the HUD says which."""
-    scene = Charges(app.Options(particles=1100, integrator="semi_implicit_euler", delta=1 / 60, size=(200, 150)))
+    scene = Charges(app.Options(particles=2100, integrator="semi_implicit_euler", delta=1 / 60, size=(200, 150)))
     try:
         assert scene.pairs.theta == SCENE_THETA and scene.tree_on
         assert f"pairs: tree, theta {SCENE_THETA:.2f}" in scene.hud()

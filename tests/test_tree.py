@@ -98,7 +98,7 @@ def test_tree_ticks_leave_no_trace_on_the_exact_sum(make_world):
 @pytest.mark.parametrize("kind,sign", [("uniform", "mixed"), ("uniform", "same"), ("clustered", "mixed"),
                                        ("clustered", "same")])
 def test_tree_error_within_the_documented_bound(make_world, dim, kind, sign):
-    x, q = charges(2000, dim, kind, seed=5, sign=sign)
+    x, q = charges(3000, dim, kind, seed=5, sign=sign)
     world, gen = _charge_world(make_world, x, q, 0.0)
     exact = _accelerations(world, x)
     for theta, (rms_bound, max_bound) in BOUND.items():
@@ -143,7 +143,7 @@ def test_multi_stage_ticks_follow_the_oracle_with_the_tree_compiled_once(make_wo
 
 
 def test_more_accurate_with_smaller_theta(make_world):
-    x, q = charges(2000, 2, "uniform", seed=6)
+    x, q = charges(3000, 2, "uniform", seed=6)
     world, gen = _charge_world(make_world, x, q, 0.0)
     exact = _accelerations(world, x)
     errors = []

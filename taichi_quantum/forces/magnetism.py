@@ -98,7 +98,7 @@ class Magnetism(CoulombLaw, CoulombTree):
     snapshot_fields = (("ids", "ids"), ("k", "scalar"), ("eps", "scalar"), ("theta", "scalar"))
     theta = Parameter(real(0.0), "_write_theta",
                       "Opening angle of the tree (>= 0): 0 sums all pairs exactly; theta > 0 (with more "
-                      "than tree.EXACT_MAX = 1024 members) expands a node of radius b (about its centre, "
+                      "than tree.EXACT_MAX = 2048 members) expands a node of radius b (about its centre, "
                       "to third order) when b < theta r for every member of a walking group at distance "
                       "r, and gives the energy from the tree too. The implicit solver's explicit forces "
                       "(``force``) stay exact.")

@@ -58,11 +58,13 @@ AXIS_BITS = {2: 15, 3: 10}
 TILE = {"cpu": 4096}
 GPU_TILE = 256
 #: Up to this many members the tree is never used (theta acts only above it) and none of its code is
-#: compiled: the exact sum is then as fast (1.9 ms a semi-implicit tick at 1,024 charges; the tree
-#: costs about 4.6 us a member at 8,192, docs/report), and compiling the tree costs seconds (once
-#: per structure: a tree world's tick is split, ``integrators/stages.py``). Every serial world
-#: (``stages.SERIAL_WORK`` = 128^2 pair entries) is below it.
-EXACT_MAX = 1024
+#: compiled: the exact sum is nearly as fast there (a semi-implicit tick at 2,000 charges on the
+#: 2-core AMD VM: 3.8-3.9 ms exact, 2.9-3.4 ms with the tree at theta 0.25; at 4,096: 6.8-11.7 ms
+#: against 4.4-5.5), and compiling the tree costs seconds (once per structure: a tree world's tick
+#: is split, ``integrators/stages.py``): with it, the charges scene's default 2,000 took 11-14 s to
+#: its first frame on a cold cache. Every serial world (``stages.SERIAL_WORK`` = 128^2 pair
+#: entries) is below it.
+EXACT_MAX = 2048
 #: The charges scene's theta: RMS relative acceleration error <= 1e-3 at its density and law, on
 #: uniform and clustered charges and on the scene's own states (docs/theory.md#the-coulomb-tree;
 #: 0.3 reached 1.05e-3 on the scene's state after 2 s).
