@@ -324,7 +324,7 @@ def test_tree_on_vulkan(precision):
         pytest.skip(f"no Vulkan: {err}")
     try:
         assert ti.lang.impl.current_cfg().arch == ti.vulkan
-        x, q = charges(1500, 2, "clustered", seed=13)
+        x, q = charges(EXACT_MAX + 100, 2, "clustered", seed=13)  # the tree would be compiled on the CPU
         runs = []
         for integrator in ("semi_implicit_euler", "rk4", "rk4"):
             world = tq.World(capacity=len(x), dim=2, integrator=integrator, gravity_enabled=False, check_every=0)

@@ -79,6 +79,6 @@ QUICK = StudyConfig(name="quick", particles=32, large_particles=65_536, large_pr
                     max_run_seconds=0.5, large_max_run_seconds=0.05, tick_loop_steps=64, stability_ticks=2000,
                     stiff_ticks=200, stiff_sweep_decades=1.0, stiff_bisections=2, extreme_ticks=120,
                     extreme_integrators=None, extreme_cases=("zero_spring_rest", "big_dt"), long_ticks=20_000,
-                    long_seconds=5.0, f32_problems=("oscillator",), tree_charges=2048,
+                    long_seconds=5.0, f32_problems=("oscillator",), tree_charges=3000,
                     tree_cases=((2, "uniform"), (2, "clustered")), tree_thetas=(SCENE_THETA, 0.7),
                     implicit_side=16, implicit_stiffness=(1e2, 1e5, 1e8), implicit_ticks=3)
