@@ -7,7 +7,8 @@ in view (the box stays put when the window is resized or the HUD moves).
 Above ``EXACT_MAX`` (2,048) charges the pairs are summed by ``Magnetism``'s Coulomb tree at
 ``--theta`` (default ``SCENE_THETA`` = 0.25, an RMS force error of at most 1e-3,
 docs/theory.md#the-coulomb-tree; the HUD's slider sets it, 0 is the exact sum over all pairs); the
-default 2,000 are summed exactly (as fast there, and no tree to compile). The HUD's energy is then the world's ``energy()``, from the same tree
+default 2,000 are summed exactly (as fast there, and no tree to compile). With the tree on, the HUD's
+energy is the world's ``energy()``, from the same tree
 (about one force evaluation). At theta = 0 it sums all pairs, which costs far more than a tick (2.2 s
 at 8,000 charges, a tick 45 ms): :class:`PairEnergy` then measures it a share of the pairs per frame
 from a snapshot of the state, so no frame stalls, and the HUD says how old it is.
@@ -88,8 +89,12 @@ class PairEnergy(ChunkedEnergy):
     def expected_s(self) -> float:
         if not self.scene.tree_on:
             return super().expected_s()
-        due = self._tree is not None or self.wall is None or time.perf_counter() - self.wall >= self.TREE_EVERY_S
+        due = self._tree is not None or self._snapshot_due(time.perf_counter())
         return self.cost_s if due else 0.0
+
+    def _snapshot_due(self, now: float) -> bool:
+        """Whether a window frame at clock ``now`` starts a new tree measurement."""
+        return self.wall is None or now - self.wall >= self.TREE_EVERY_S
 
     def update(self, world, written: bool, offscreen: bool) -> bool:
         if not self.scene.tree_on:
@@ -98,7 +103,7 @@ class PairEnergy(ChunkedEnergy):
         self._pending = None  # an exact measurement under way when theta was raised
         now = time.perf_counter()
         if self._tree is None:
-            if (not written) if offscreen else (self.wall is not None and now - self.wall < self.TREE_EVERY_S):
+            if not (written if offscreen else self._snapshot_due(now)):
                 return False
             self.snapshot(world)
             twin, _ = self.scene.twin()
