@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import taichi as ti
 
+from ..launch import prepared
 from . import theory
 from .stages import SegmentTrace, StageCode, Stages
 
@@ -191,7 +192,7 @@ class TickKernels:
         def run_parallel(d: Pack, n: ti.i32, dt: float, damp: float):
             owner.body(code, d, n, dt, damp)
 
-        self.run_serial, self.run_parallel = run_serial, run_parallel
+        self.run_serial, self.run_parallel = prepared(run_serial), prepared(run_parallel)
         if code.split:
             self.run_parallel = self._run_split
             self._code, self._owner = code, owner
@@ -213,7 +214,7 @@ class TickKernels:
             owner.body(code, d, n, dt, damp)
             ti.static(code.end_segment())
 
-        return segment
+        return prepared(segment)
 
     def _run_split(self, d, n: int, dt: float, damp: float) -> None:
         """One split tick (``stages`` module docstring): segment 0, then for each prepare of the

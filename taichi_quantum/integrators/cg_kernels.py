@@ -20,6 +20,7 @@ import functools
 import taichi as ti
 
 from .. import runtime
+from ..launch import prepared
 from .amg_kernels import Multigrid, amg_pack_type
 
 #: Particles per block of the deterministic dot-product reduction.
@@ -388,5 +389,5 @@ class CGKernels:
                     c.cg_stats[TICKS_DONE] += 1.0
             cg.apply(d, c, n, h, damp, cg.applies)
 
-        self.start_batch, self.run_serial = start_batch, run_serial
-        self.setup_kernel, self.iterate_kernel, self.finish_kernel = setup, iterate, finish
+        self.start_batch, self.run_serial = prepared(start_batch), prepared(run_serial)
+        self.setup_kernel, self.iterate_kernel, self.finish_kernel = prepared(setup), prepared(iterate), prepared(finish)

@@ -40,6 +40,7 @@ bits.
 
 import taichi as ti
 
+from ..launch import prepared
 from ..runtime import RUNTIME
 from ..state import ParticleState
 
@@ -349,6 +350,6 @@ class StageCode:
                 for gen in ti.static(code.generators):
                     gen.prepare(d, s, code.serial)
 
-            self.prepare_kernel = prepare_kernel
-        self.fill_accelerations, self.kick, self.energy = fill_accelerations, kick, energy
-        self.first_non_finite = first_non_finite
+            self.prepare_kernel = prepared(prepare_kernel)
+        self.fill_accelerations, self.kick, self.energy = prepared(fill_accelerations), prepared(kick), prepared(energy)
+        self.first_non_finite = prepared(first_non_finite)

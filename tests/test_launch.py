@@ -1,0 +1,79 @@
+"""Prepared launches (taichi_quantum.launch): the same bits as Taichi's own launch, for every
+integrator in a serial and in a parallel world, and Taichi's per-launch argument handling really
+skipped after the first launch."""
+import numpy as np
+import pytest
+
+import taichi_quantum as tq
+from taichi_quantum import builders, launch
+from taichi_quantum.integrators import REGISTRY
+
+
+def _state_after(world, ticks: int) -> bytes:
+    world.run(ticks)
+    return world.positions().tobytes() + world.velocities().tobytes()
+
+
+def _parallel_world(integrator: str) -> tq.World:
+    """A world over the serial bound (stages.SERIAL_WORK): its ticks are parallel launches, with a
+    spring chain so that the coupled stages run too."""
+    n = 9000
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-1.0, 1.0, (n, 2))
+    world = tq.World(capacity=n, integrator=integrator, gravity=builders.GRAVITY, damping=0.9)
+    ids = world.add_particles(x, masses=1.0)
+    world.add(tq.Drag(ids, k1=0.1, k2=0.01))
+    world.add(tq.Spring(np.stack([ids[:-1], ids[1:]], axis=1), stiffness=50.0, rest_length=0.01))
+    return world
+
+
+@pytest.mark.parametrize("integrator", sorted(REGISTRY))
+def test_prepared_launches_give_taichis_bits_in_a_serial_world(integrator):
+    assert launch.ENABLED
+    prepared = _state_after(builders.every_generator_world(integrator=integrator), 12)
+    launch.ENABLED = False
+    try:
+        plain = _state_after(builders.every_generator_world(integrator=integrator), 12)
+    finally:
+        launch.ENABLED = True
+    assert prepared == plain
+
+
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4", "implicit_euler"])
+def test_prepared_launches_give_taichis_bits_in_a_parallel_world(integrator):
+    first = _parallel_world(integrator)
+    assert not first.stages.serial
+    prepared = _state_after(first, 4)
+    launch.ENABLED = False
+    try:
+        plain = _state_after(_parallel_world(integrator), 4)
+    finally:
+        launch.ENABLED = True
+    assert prepared == plain
+
+
+def test_after_the_first_launch_taichis_argument_handling_runs_once_per_new_pack(monkeypatch):
+    world = builders.every_generator_world(integrator="rk4")
+    world.run(1)
+    kernel = world._integrator.tick_kernels(world.stages.code).run_serial
+    assert isinstance(kernel, launch.PreparedKernel) and kernel._plan is not None
+    calls = []
+    lookup = kernel._primal.mapper.lookup
+    monkeypatch.setattr(kernel._primal.mapper, "lookup", lambda args: calls.append(1) or lookup(args))
+    for _ in range(5):
+        world.tick(1 / 240)
+    assert calls == []  # the same pack: no type checks, no Taichi launch
+    other = builders.every_generator_world(integrator="rk4")
+    other.run(2)
+    assert calls == [1]  # a new pack: checked once
+
+
+def test_the_returned_number_is_taichis():
+    world = builders.every_generator_world(integrator="euler")
+    world.run(2)
+    stages = world.stages
+    assert stages.first_non_finite(world.count) == world.count  # all finite: none found
+    x = stages.state.x.to_numpy()
+    x[0, 7, 1] = np.nan
+    stages.state.x.from_numpy(x)
+    assert stages.first_non_finite(world.count) == 7
