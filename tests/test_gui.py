@@ -462,6 +462,7 @@ def esc_times(win) -> tuple:
     return gone, time.perf_counter() - start
 
 
+@pytest.mark.timing
 @pytest.mark.parametrize("name", ["fountain", "charges", "springs"])
 def test_esc_closes_within_half_a_second(display, tmp_path, name):
     """Each scene at its default size and particle count: esc is read every frame, the window goes
@@ -477,6 +478,7 @@ def test_esc_closes_within_half_a_second(display, tmp_path, name):
     assert ended < 1.5, f"the process ended {ended:.2f} s after esc"
 
 
+@pytest.mark.timing
 def test_an_overloaded_scene_keeps_reading_input(display, tmp_path):
     """8,000 charges summed exactly (theta 0): a tick costs tens of ms (hundreds on a loaded machine), so twelve a frame
     took seconds; a frame now runs the ticks that fit its 80 ms budget (one at least, the rest
@@ -506,6 +508,7 @@ def test_an_overloaded_scene_keeps_reading_input(display, tmp_path):
     assert gone is not None and gone < 0.5 + walls[-1] / 1e3  # esc is read at the next frame, at most one frame late
 
 
+@pytest.mark.timing
 def test_20000_charges_in_a_window_use_the_tree_and_never_stall(display, tmp_path):
     """20,000 charges at the scene's default theta (the Coulomb tree) in a real window: the log's
     rows say the tree's theta, the HUD's energy (the tree's, 2-3 force evaluations) is measured in

@@ -49,6 +49,7 @@ class Recorder:
         self.renderer.close()
 
 
+@pytest.mark.timing
 # -- no stalls ----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("name,particles,frames", [("fountain", 3000, 40), ("springs", 1000, 40),
                                                    ("charges", 2000, 20), ("charges", 8000, 10)])
@@ -72,6 +73,7 @@ def test_no_frame_takes_over_2_5x_the_median(tmp_path, name, particles, frames):
             f"{column}: frame {int(frame.argmax())} took {frame.max():.1f} ms, the median {median:.1f} ms"
 
 
+@pytest.mark.timing
 def test_the_windows_energy_share_never_stalls_a_frame():
     """In a window the charges' energy takes about 15 % of the 80 ms frame budget each frame (timed
     pairs), however many charges: at 4,000 (8 million pairs) the shares stay near that, and they
