@@ -52,7 +52,7 @@ class PreparedKernel:
     def __init__(self, kernel):
         self._kernel = kernel
         self._primal = kernel._primal
-        self._prog = None  # the Taichi program the plan below was made in
+        self._prog = None  # a weak reference to the Taichi program the plan below was made in
         self._plan = None  # per argument: "pack", "int", "uint" or "float"; None: Taichi's launch
         self._compiled = None  # Taichi's C++ kernel of the one compiled instance
         self._ret = None  # the kind of the one number returned, if any
@@ -62,7 +62,7 @@ class PreparedKernel:
 
     def __call__(self, *args):
         prog = impl.get_runtime().prog
-        if self._prog is not prog:  # first launch, or a new runtime (tq.init): Taichi compiles
+        if self._prog is None or self._prog() is not prog:  # first launch, or a new runtime: Taichi compiles
             result = self._kernel(*args)
             self._prepare(prog)
             return result
@@ -114,7 +114,11 @@ class PreparedKernel:
 
     def _prepare(self, prog) -> None:
         """The plan of this kernel after Taichi's launch compiled it (None where it does not apply)."""
-        self._prog, self._plan, self._compiled, self._packs, self._arrays = prog, None, None, (), []
+        # Weakly: a strong reference would keep a reset runtime's program alive until this object
+        # dies, and its destructor would then run under the next runtime (a crash, seen in the demo,
+        # which runs three scenes with a tq.init each).
+        self._prog = weakref.ref(prog)
+        self._plan, self._compiled, self._packs, self._arrays = None, None, (), []
         primal = self._primal
         if primal.has_print or len(primal.compiled_kernels) != 1:
             return

@@ -77,3 +77,4 @@ def test_the_returned_number_is_taichis():
     x[0, 7, 1] = np.nan
     stages.state.x.from_numpy(x)
     assert stages.first_non_finite(world.count) == 7
+
