@@ -22,12 +22,12 @@ $(STAMP): requirements.txt pyproject.toml
 venv: $(STAMP)
 
 # The suite runs on two pytest-xdist workers, a file at a time each (its module fixtures run once;
-# the cold-cache suite is compile-bound, one core per process), the longest files first
-# (tests/conftest.py: LONGEST_FIRST) so that none of them is the run's tail. The tests marked "timing" (frame and wall-time bounds)
+# the cold-cache suite is compile-bound, one core per process: 854 tests in 530 s instead of 840 s
+# on the 2-core VM, docs/test_timing.md). The tests marked "timing" (frame and wall-time bounds)
 # then run alone, so that the other worker is not in their figures. pytest exits 5 when it
 # collected no test: that is a failure here, not a pass.
 test: $(STAMP)
-	@$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder -m "not timing" --durations=15; a=$$?; \
+	@$(PY) -m pytest -q -n 2 --dist loadfile -m "not timing" --durations=15; a=$$?; \
 	$(PY) -m pytest -q -m timing --durations=5; b=$$?; \
 	for rc in $$a $$b; do if [ $$rc -eq 5 ]; then echo "pytest collected no tests"; exit 1; fi; done; \
 	if [ $$a -ne 0 ]; then exit $$a; fi; exit $$b

@@ -6,7 +6,6 @@ from pathlib import Path
 import pytest
 
 import taichi_quantum as tq
-from conftest import LONGEST_FIRST
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
@@ -83,10 +82,3 @@ def test_readme_figures_come_from_the_generated_files():
         text = re.sub(r"\([^)]*\.(?:md|png|gif)[^)]*\)", "", block)  # links name files, not figures
         missing += [f"{path}: {n}" for n in NUMBER.findall(text) if n not in cited]
     assert not missing
-
-
-def test_the_longest_first_files_exist():
-    """conftest's LONGEST_FIRST orders the suite for make test's workers: a renamed file would drop
-    out of it silently."""
-    tests = Path(__file__).resolve().parent
-    assert [name for name in LONGEST_FIRST if not (tests / name).exists()] == []
