@@ -22,7 +22,7 @@ $(STAMP): requirements.txt pyproject.toml
 venv: $(STAMP)
 
 # The suite runs on two pytest-xdist workers, a file at a time each (its module fixtures run once;
-# the cold-cache suite is compile-bound, one core per process: 854 tests in 530 s instead of 840 s
+# the cold-cache suite is compile-bound, one core per process: 857 tests in 528 s instead of 840 s
 # on the 2-core VM, docs/test_timing.md). The tests marked "timing" (frame and wall-time bounds)
 # then run alone, so that the other worker is not in their figures. pytest exits 5 when it
 # collected no test: that is a failure here, not a pass.

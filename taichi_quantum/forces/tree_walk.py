@@ -11,8 +11,12 @@ from collections import namedtuple
 
 import taichi as ti
 
-#: A node of at most this many members is summed directly (leaf bucket), never expanded.
-LEAF = 8
+#: A node of at most this many members is summed directly (leaf bucket), never expanded. 16, not 8:
+#: a near node of 9-16 members then costs its pairs (a few flops each) instead of two children's
+#: third-order expansions per group member; at 65,536 uniform charges (theta 0.25, 2-D, f32) a force
+#: evaluation took 44-56 ms against 54-69 ms with 8 in three interleaved rounds, RMS error 3.0e-4
+#: either way (32 was slower again: 69.9 ms).
+LEAF = 16
 #: ``member[i]`` of a member whose force the tree gives (1: the exact sum's member).
 TREE_MEMBER = 2
 #: Consecutive sorted members that walk the tree together (one interaction list).
