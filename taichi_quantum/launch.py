@@ -59,6 +59,8 @@ class PreparedKernel:
         self._members: tuple = ()  # per pack argument, its member names
         self._packs: tuple = ()  # weak references to the last packs seen, and their arrays in order
         self._arrays: list = []
+        self._ctx = None  # CPU: the launch context kept for those packs (``_keep_context``)
+        self._reuse = False  # whether contexts are kept (the CPU backends)
 
     def __call__(self, *args):
         prog = impl.get_runtime().prog
@@ -72,7 +74,9 @@ class PreparedKernel:
         if later is None:  # packs of other array types: another compiled instance, Taichi's launch
             self._plan = None
             return self._kernel(*args)
-        ctx = self._compiled.make_launch_context()
+        ctx, fresh = self._ctx, self._ctx is None
+        if fresh:
+            ctx = self._compiled.make_launch_context()
         for i, (kind, value) in enumerate(zip(self._plan, args)):
             index = (i,)
             if kind == "float":
@@ -80,22 +84,38 @@ class PreparedKernel:
             elif kind == "int":
                 ctx.set_arg_int(index, int(value))
             elif kind == "pack":
-                ctx.set_arg_argpack(index, value._ArgPack__argpack)
+                if fresh:
+                    ctx.set_arg_argpack(index, value._ArgPack__argpack)
             else:
                 ctx.set_arg_uint(index, int(value))
         # Taichi declares a pack's arrays as arguments after all the kernel's own, in member order.
         first = len(args)
-        for j, arr in enumerate(later):
-            ctx.set_arg_ndarray((first + j,), arr)
+        if fresh:
+            for j, arr in enumerate(later):
+                ctx.set_arg_ndarray((first + j,), arr)
         try:
             prog.launch_kernel(prog.compile_kernel(prog.config(), prog.get_device_caps(), self._compiled), ctx)
         except Exception as e:  # as Taichi's own launch reports it
             raise handle_exception_from_cpp(e) from None
+        if fresh and self._reuse:
+            self._keep_context(ctx, prog, first, later)
         if self._ret is None:
             return None
         runtime_ops.sync()
         get = {"int": ctx.get_struct_ret_int, "uint": ctx.get_struct_ret_uint, "float": ctx.get_struct_ret_float}
         return get[self._ret]((0,))
+
+    def _keep_context(self, ctx, prog, first: int, arrays: list) -> None:
+        """On the CPU, keep ``ctx`` for the next launches with these packs, which then set only the
+        scalars. Taichi's CPU launcher, on a context's first launch, writes each array's raw address
+        into the arguments and marks the array as a raw pointer, but leaves the context's record of
+        it the device allocation, which a second launch would then read as an address; so the record
+        is set to the same raw address here (an ndarray's memory stays put while it lives, and the
+        packs hold their arrays). Other backends take a fresh context per launch."""
+        for j, arr in enumerate(arrays):
+            ctx.set_arg_external_array_with_shape((first + j,), prog.get_ndarray_data_ptr_as_int(arr),
+                                                  arr.nelement() * arr.element_size(), list(arr.shape), 0)
+        self._ctx = ctx
 
     def _pack_arrays(self, args) -> list | None:
         """The C++ arrays of the packs among ``args`` in Taichi's order (kept while the packs are the
@@ -107,6 +127,7 @@ class PreparedKernel:
                 return None
             self._arrays = [p[name].arr for p, names in zip(packs, self._members) for name in names]
             self._packs = tuple(weakref.ref(p) for p in packs)
+            self._ctx = None
         return self._arrays
 
     def _key(self, instance) -> tuple:
@@ -118,7 +139,8 @@ class PreparedKernel:
         # dies, and its destructor would then run under the next runtime (a crash, seen in the demo,
         # which runs three scenes with a tq.init each).
         self._prog = weakref.ref(prog)
-        self._plan, self._compiled, self._packs, self._arrays = None, None, (), []
+        self._plan, self._compiled, self._packs, self._arrays, self._ctx = None, None, (), [], None
+        self._reuse = impl.current_cfg().arch in (ti.x64, ti.arm64)
         primal = self._primal
         if primal.has_print or len(primal.compiled_kernels) != 1:
             return
