@@ -10,11 +10,12 @@ with them).
 
 What it does. :func:`prepared` wraps a ``ti.kernel``. Its first launch (per Taichi runtime) goes
 through Taichi, which compiles the kernel or loads it from the disk cache. From then on a launch
-makes the same C++ calls Taichi's own launch makes, in the same order (a fresh launch context, each
-array, each pack, each scalar, then ``launch_kernel`` on the compiled kernel): only the Python work
-in between is done once, as a *plan* read from the kernel's annotations, and the arrays of the last
-packs seen are kept (a pack's arrays are fixed when the engine builds it). The compiled code is the
-same, so are the bits (``tests/test_launch.py``). A kernel whose arguments the plan does not cover
+makes the same C++ calls Taichi's own launch makes, in the same order (a launch context, each pack,
+each array, each scalar, then ``launch_kernel`` on the compiled kernel): only the Python work in
+between is done once, as a *plan* read from the kernel's annotations, and the arrays of the last
+packs seen are kept (a pack's arrays are fixed when the engine builds it). On the CPU the launch
+context itself is kept for those packs, and a launch sets only the scalars (``_keep_context``). The
+compiled code is the same, so are the bits (``tests/test_launch.py``). A kernel whose arguments the plan does not cover
 (a template, an array outside a pack, a pack member whose annotation leaves its element type or
 dimension open, a pack inside a pack or holding a scalar, a struct or matrix argument, a return value
 other than one number) keeps Taichi's launch. Taichi's type checks run once per new pack.

@@ -54,7 +54,8 @@ def test_prepared_launches_give_taichis_bits_in_a_parallel_world(integrator):
 
 def test_after_the_first_launch_taichis_argument_handling_runs_once_per_new_pack(monkeypatch):
     world = builders.every_generator_world(integrator="rk4")
-    world.run(1)
+    world.run(1)  # Taichi's launch, if this structure's tick has not run yet in this process
+    world.run(1)  # a prepared launch with this new pack
     kernel = world._integrator.tick_kernels(world.stages.code).run_serial
     assert isinstance(kernel, launch.PreparedKernel) and kernel._plan is not None
     calls = []
@@ -63,9 +64,25 @@ def test_after_the_first_launch_taichis_argument_handling_runs_once_per_new_pack
     for _ in range(5):
         world.tick(1 / 240)
     assert calls == []  # the same pack: no type checks, no Taichi launch
+    assert kernel._ctx is not None  # on the CPU the launch context is kept: only the scalars are set
     other = builders.every_generator_world(integrator="rk4")
     other.run(2)
     assert calls == [1]  # a new pack: checked once
+
+
+def test_two_worlds_of_one_structure_ticked_in_turn_give_their_own_bits():
+    """The kept arrays and launch context follow the pack: two worlds sharing one compiled tick,
+    ticked alternately, end as each ticked alone."""
+    def world(seed):
+        return builders.every_generator_world(integrator="rk4", seed=seed)
+
+    alone = [_state_after(world(seed), 6) for seed in (1, 2)]
+    a, b = world(1), world(2)
+    for _ in range(6):
+        a.tick(1 / 240)
+        b.tick(1 / 240)
+    assert [a.positions().tobytes() + a.velocities().tobytes(),
+            b.positions().tobytes() + b.velocities().tobytes()] == alone
 
 
 def test_the_returned_number_is_taichis():
