@@ -15,10 +15,11 @@ each array, each scalar, then ``launch_kernel`` on the compiled kernel): only th
 between is done once, as a *plan* read from the kernel's annotations, and the arrays of the last
 packs seen are kept (a pack's arrays are fixed when the engine builds it). On the CPU the launch
 context itself is kept for those packs, and a launch sets only the scalars (``_keep_context``). The
-compiled code is the same, so are the bits (``tests/test_launch.py``). A kernel whose arguments the plan does not cover
-(a template, an array outside a pack, a pack member whose annotation leaves its element type or
-dimension open, a pack inside a pack or holding a scalar, a struct or matrix argument, a return value
-other than one number) keeps Taichi's launch. Taichi's type checks run once per new pack.
+compiled code is the same, so are the bits (``tests/test_launch.py``). A kernel whose arguments the
+plan does not cover (a template, an array outside a pack, a pack member whose annotation leaves its
+element type or dimension open, a pack inside a pack or holding a scalar, a struct or matrix
+argument, a return value other than one number) keeps Taichi's launch. Taichi's type checks run once
+per new pack.
 
 It reads Taichi internals (``Kernel.compiled_kernels``, the launch context), so it is tied to the
 pinned Taichi (``requirements.txt``); ``SUPPORTED`` names the versions it was checked on, and under
@@ -103,8 +104,7 @@ class PreparedKernel:
         if self._ret is None:
             return None
         runtime_ops.sync()
-        get = {"int": ctx.get_struct_ret_int, "uint": ctx.get_struct_ret_uint, "float": ctx.get_struct_ret_float}
-        return get[self._ret]((0,))
+        return getattr(ctx, f"get_struct_ret_{self._ret}")((0,))
 
     def _keep_context(self, ctx, prog, first: int, arrays: list) -> None:
         """On the CPU, keep ``ctx`` for the next launches with these packs, which then set only the

@@ -1,6 +1,8 @@
 """Prepared launches (taichi_quantum.launch): the same bits as Taichi's own launch, for every
 integrator in a serial and in a parallel world, and Taichi's per-launch argument handling really
 skipped after the first launch."""
+import contextlib
+
 import numpy as np
 import pytest
 
@@ -12,6 +14,16 @@ from taichi_quantum.integrators import REGISTRY
 def _state_after(world, ticks: int) -> bytes:
     world.run(ticks)
     return world.positions().tobytes() + world.velocities().tobytes()
+
+
+@contextlib.contextmanager
+def taichis_launch():
+    """Inside: every kernel launches through Taichi's own ``Kernel.__call__``."""
+    launch.ENABLED = False
+    try:
+        yield
+    finally:
+        launch.ENABLED = True
 
 
 def _parallel_world(integrator: str) -> tq.World:
@@ -31,11 +43,8 @@ def _parallel_world(integrator: str) -> tq.World:
 def test_prepared_launches_give_taichis_bits_in_a_serial_world(integrator):
     assert launch.ENABLED
     prepared = _state_after(builders.every_generator_world(integrator=integrator), 12)
-    launch.ENABLED = False
-    try:
+    with taichis_launch():
         plain = _state_after(builders.every_generator_world(integrator=integrator), 12)
-    finally:
-        launch.ENABLED = True
     assert prepared == plain
 
 
@@ -44,11 +53,8 @@ def test_prepared_launches_give_taichis_bits_in_a_parallel_world(integrator):
     first = _parallel_world(integrator)
     assert not first.stages.serial
     prepared = _state_after(first, 4)
-    launch.ENABLED = False
-    try:
+    with taichis_launch():
         plain = _state_after(_parallel_world(integrator), 4)
-    finally:
-        launch.ENABLED = True
     assert prepared == plain
 
 
