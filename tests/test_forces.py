@@ -157,3 +157,25 @@ def test_coincident_charges_feel_no_force(make_world):
     assert np.array_equal(expected, np.zeros_like(expected))
     force = engine_forces(world)
     assert np.array_equal(force, np.zeros_like(force))
+
+
+def test_fast_math_all_pairs_sum_agrees_with_the_oracle():
+    """``init(fast_math=True)`` compiles Magnetism's parallel all-pairs gather as one plain chain
+    (the compiler picks the vector lanes, machine-local bits): it sums the same law, so it matches
+    the float64 oracle to rounding. The capacity makes the world parallel, where that gather runs."""
+    rng = np.random.default_rng(7)
+    n = 300
+    x = rng.uniform(-1.0, 1.0, (n, 2))
+    q = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+    tq.init(arch="cpu", precision="f64", fast_math=True)
+    try:
+        world = tq.World(capacity=20000, gravity_enabled=False)
+        assert not world.stages.serial
+        world.add_particles(x, charges=q)
+        gen = world.add(tq.Magnetism(np.arange(n), k=1e-3, eps=1e-3))
+        expected = oracle(world, gen)
+        force = engine_forces(world)
+        world.close()
+    finally:
+        tq.init(arch="cpu", precision="f64")
+    assert np.abs(force - expected).max() <= 1e-9 * np.abs(expected).max()

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import taichi as ti
 
-from .. import _checks
+from .. import _checks, runtime
 from .base import ForceGenerator, Parameter, real, same_shape
 from .tree import EXACT_MAX, CoulombTree
 
@@ -123,7 +123,7 @@ class Magnetism(CoulombLaw, CoulombTree):
 
     def static_code(self):
         # contiguous ids: the gather reads x[first + t], a unit-stride loop that vectorises
-        return {"_contiguous": self._first >= 0, "_tree": self._tree}
+        return {"_contiguous": self._first >= 0, "_tree": self._tree, "_fast_math": runtime.RUNTIME.fast_math}
 
     def _declare(self, capacity, dim):
         self._declare_members(capacity)
@@ -260,6 +260,13 @@ class Magnetism(CoulombLaw, CoulombTree):
                         c = self.coulomb_coefficient(dx.dot(dx), kq * p.lane_q[t], eps)
                         a += c * dx  # lane_add's term, the same bits (see there)
                     f += a
+            elif ti.static(self._fast_math):
+                # init(fast_math=True) gives up portable bits, so the compiler may reassociate this
+                # one chain into vector lanes of its own choosing (and use an approximate rsqrt):
+                # measured on the 4,096-charge semi-implicit tick, f32, one thread, 18 ms with the
+                # lanes below -> 7.3 ms (e201542's plain loop under Taichi's default fast math: 9.3).
+                for t in range(p.members.shape[0]):
+                    f += self.coulomb_force(xi - self.lane_position(lanes, t), kq * p.lane_q[t], eps)
             else:
                 acc = ti.Matrix.zero(self._real, self._dim, LANES)
                 # A do-while over the groups (there is always one: the arrays are LANES-padded). With a
