@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import taichi as ti
 
+from . import frontend
+
 ARCHS = ("cpu", "cuda", "vulkan", "metal", "opengl", "gpu")
 PRECISIONS = ("f32", "f64")
 #: Taichi's names of its CPU backends, all called "cpu" here.
@@ -105,6 +107,7 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None, 
     real = ti.f64 if precision == "f64" else ti.f32
     ti_kwargs.setdefault("log_level", ti.WARN)
     _retire_arrays()  # ti.init resets the runtime before it starts the new one
+    frontend.install()  # Taichi's per-process AST walk, memoised (frontend.py)
     ti.init(arch=getattr(ti, arch), default_fp=real, fast_math=fast_math, **ti_kwargs)
     RUNTIME.generation += 1  # every world made before is gone, whatever happens next
     started = started_arch()
