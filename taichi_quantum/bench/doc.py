@@ -86,11 +86,13 @@ def targets(results) -> list:
         if s:
             rows.append((f"scene {name} at {s.extra['particles']:,}, 240 Hz ticks: >= 60 frames/s (simulation)",
                          f"{s.value:.1f} frames/s ({s.extra['frame_ms']:.2f} ms/frame)", s.value >= 60))
-    for kind, limit in (("cold", 5.0), ("warm", 2.0)):
+    # issue 6's bounds, then issue 19's tighter ones (cold within 4 s, warm within 1.5 s)
+    for kind, limit, issue in (("cold", 5.0, ""), ("warm", 2.0, ""), ("cold", 4.0, " (issue 19)"),
+                               ("warm", 1.5, " (issue 19)")):
         for name in SCENES:
             s = find(results, f"startup:{name}", "scene", kind=kind)
             if s:
-                rows.append((f"scene {name} {kind} start to first frame: < {limit:g} s", f"{s.value:.2f} s",
+                rows.append((f"scene {name} {kind} start to first frame{issue}: < {limit:g} s", f"{s.value:.2f} s",
                              s.value < limit))
     for r in results:
         if r.impl in CHECKED and not r.extra.get("agrees", True):
