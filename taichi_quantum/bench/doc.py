@@ -324,6 +324,11 @@ def limits(results, rows, stats: dict, parts: dict) -> str:
         if c and missed(f"charges, {integrator}"):
             out.append(parts["charges"].format(integrator=integrator, per_pair=c.value,
                                                share=share("charges, " + integrator)))
+    for integrator in BENCH_INTEGRATORS:
+        c, f = find(results, "charges", integrator=integrator), find(results, "charges", "engine-fast-math", integrator)
+        if c and f and missed(f"portable bits (issue 21): charges, {integrator}:"):
+            out.append(parts["portable_charges"].format(integrator=integrator, exact=c.value, fast=f.value,
+                                                        ratio=c.value / f.value))
     sm = find(results, "small")
     if sm and missed("small"):
         out.append(parts["small"].format(tick=sm.value, share=share("small, rk4")))
