@@ -30,6 +30,7 @@ class _Runtime:
     real: object = None  # ti.f32 or ti.f64
     np_real: object = None  # numpy's matching dtype name
     fast_math: bool = False  # the opt-in of init(fast_math=True): machine-local bits
+    cpu_threads: int = 0  # Taichi's CPU worker threads (cpu_max_num_threads); 0 on other backends
 
 
 RUNTIME = _Runtime()
@@ -124,6 +125,7 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None, 
     RUNTIME.real = real
     RUNTIME.np_real = "float64" if precision == "f64" else "float32"
     RUNTIME.fast_math = fast_math
+    RUNTIME.cpu_threads = ti.lang.impl.current_cfg().cpu_max_num_threads if started == "cpu" else 0
 
 
 def started_arch() -> str:

@@ -123,7 +123,8 @@ class Magnetism(CoulombLaw, CoulombTree):
 
     def static_code(self):
         # contiguous ids: the gather reads x[first + t], a unit-stride loop that vectorises
-        return {"_contiguous": self._first >= 0, "_tree": self._tree, "_fast_math": runtime.RUNTIME.fast_math}
+        return {"_contiguous": self._first >= 0, "_tree": self._tree, "_fast_math": runtime.RUNTIME.fast_math,
+                "_cpu_threads": runtime.RUNTIME.cpu_threads}  # the tree walk's loop (TreeWalk.walk_groups)
 
     def _declare(self, capacity, dim):
         self._declare_members(capacity)

@@ -21,6 +21,12 @@ LEAF = 16
 TREE_MEMBER = 2
 #: Consecutive sorted members that walk the tree together (one interaction list).
 GROUP = 32
+#: Iterations a CPU thread gets at least from Taichi 1.7.4's ``make_cpu_multithreaded_range_for``
+#: pass (on by default): it cuts every parallel range-for into one contiguous block per thread, of
+#: ``max(ceil(n / threads), 512)`` iterations, so a loop of fewer than 1,024 iterations ran on one
+#: thread of two. The walk's loop has one iteration per group of ``GROUP`` members (625 for the
+#: charges scene's 20,000), so :meth:`TreeWalk.walk_groups` spreads its groups over the threads.
+CPU_MIN_BLOCK = 512
 #: Taichi's backends that compile through SPIR-V. The tree is not compiled for them: Taichi 1.7.4
 #: does not compile a tick kernel that inlines the walk (its dynamically indexed local arrays)
 #: more than once ("IR broken: MatrixPtrStmt cannot have operand ConstStmt": midpoint, RK4 and
@@ -221,14 +227,33 @@ class TreeWalk:
         ``tree_force`` (``potential``: ``tree_pot``) of every member."""
         p = ti.static(self.view(d))
         if ti.static(potential):  # the share of the groups that ``potential_share`` set
-            ti.loop_config(serialize=serial)
-            for g in range(p.tree_range[0] if self._tree_members(p) > 0 else 0,
-                           p.tree_range[1] if self._tree_members(p) > 0 else 0):
-                self._group_walk(p, g, True)
+            self.walk_groups(p, p.tree_range[0], p.tree_range[1], serial, True)
+        else:
+            self.walk_groups(p, 0, p.tree_size[3], serial, False)
+
+    @ti.func
+    def walk_groups(self, p: ti.template(), first, last, serial: ti.template(), potential: ti.template()):
+        """``_group_walk`` of the groups ``first..last - 1`` in one parallel loop. On the CPU the
+        loop runs ``threads * block`` iterations (``block = max(CPU_MIN_BLOCK, ceil(groups /
+        threads))``), and iteration ``t`` walks group ``first + (t % block) * threads + t // block``
+        if there is one: Taichi's pass (see ``CPU_MIN_BLOCK``) gives thread ``k`` the iterations
+        ``k * block ...``, that is the groups ``k, k + threads, ...``, interleaved, so neighbouring
+        groups (similar work: the same region of the tree) go to different threads. Any other
+        split visits the same groups once each; each group's sums are its own, so the bits never
+        depend on it. At 16,384 uniform charges on two threads a force evaluation took 16.8 ms with
+        one loop over the groups (one thread did all 512) and 9.2 ms without Taichi's pass."""
+        groups = ti.max(last - first, 0) if self._tree_members(p) > 0 else 0
+        if ti.static(self._cpu_threads > 1 and not serial):
+            threads = ti.static(self._cpu_threads)
+            block = ti.max(CPU_MIN_BLOCK, (groups + threads - 1) // threads)
+            for t in range(threads * block if groups > 0 else 0):
+                g = (t % block) * threads + t // block
+                if g < groups:
+                    self._group_walk(p, first + g, potential)
         else:
             ti.loop_config(serialize=serial)
-            for g in range(p.tree_size[3] if self._tree_members(p) > 0 else 0):
-                self._group_walk(p, g, False)
+            for g in range(groups):
+                self._group_walk(p, first + g, potential)
 
     @ti.func
     def tree_force(self, d: ti.template(), i):
