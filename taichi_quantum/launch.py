@@ -21,12 +21,26 @@ element type or dimension open, a pack inside a pack or holding a scalar, a stru
 argument, a return value other than one number) keeps Taichi's launch. Taichi's type checks run once
 per new pack.
 
-It reads Taichi internals (``Kernel.compiled_kernels``, the launch context), so it is tied to the
-pinned Taichi (``requirements.txt``); ``SUPPORTED`` names the versions it was checked on, and under
-any other version every kernel keeps Taichi's own launch.
+Compiled without the CPU loop pass (``prepared(kernel, loop_pass=False)``). Taichi 1.7.4 rewrites
+every parallel range-for on the CPU (``make_cpu_multithreaded_range_for``, on by default) into one
+contiguous block per thread with an inner serial loop. That lets LLVM vectorise simple loops (the
+spring passes: a 256x256 semi-implicit tick 0.8-1.5 ms with it, 1.5-1.6 ms without), but a loop
+whose body is a whole fused tick over ndarrays runs slower in it: the fountain's RK4 tick of
+1,000,000 particles (drag, gravity) took 24 ms with the pass and 19 ms without on two threads, and
+a stand-alone copy on one thread 47-49 ms against 35 ms (as fast as the same loop over fields,
+which the pass does not slow). Such a kernel's first launch, which compiles it, runs with the pass
+off and Taichi's own task split (``NO_PASS_BLOCK`` iterations a task, picked up by whichever
+thread is free); the compiled kernel is then what every launch runs. Same arithmetic, same bits.
+Taichi's disk-cache key does not cover the pass, but it covers the block size, so the two builds
+never share a cache entry.
+
+It reads Taichi internals (``Kernel.compiled_kernels``, the launch context, the compile config), so
+it is tied to the pinned Taichi (``requirements.txt``); ``SUPPORTED`` names the versions it was
+checked on, and under any other version every kernel keeps Taichi's own launch and compile.
 """
 from __future__ import annotations
 
+import contextlib
 import weakref
 
 import taichi as ti
@@ -41,18 +55,41 @@ from taichi.types.utils import is_signed
 SUPPORTED = ((1, 7, 4),)
 #: Whether prepared launches are used (tests switch it off to compare with Taichi's launch).
 ENABLED = tuple(ti.__version__) in SUPPORTED
+#: Whether ``loop_pass=False`` is honoured (tests switch it off to compare the two builds).
+NO_PASS_ENABLED = ENABLED
+#: Iterations per task of a parallel loop compiled without the CPU loop pass (the pass's own
+#: minimum per thread; the tree walk's loop spreads its groups itself, ``TreeWalk.walk_groups``).
+NO_PASS_BLOCK = 512
 
 
-def prepared(kernel) -> "PreparedKernel":
-    """``kernel`` (a ``ti.kernel``) with launches prepared once (module docstring)."""
-    return PreparedKernel(kernel)
+def prepared(kernel, loop_pass: bool = True) -> "PreparedKernel":
+    """``kernel`` (a ``ti.kernel``) with launches prepared once; ``loop_pass=False``: compiled
+    without Taichi's CPU loop pass (module docstring)."""
+    return PreparedKernel(kernel, loop_pass)
+
+
+@contextlib.contextmanager
+def _compile_options(loop_pass: bool):
+    """While a kernel compiles: the CPU loop pass off (and ``NO_PASS_BLOCK`` iterations a task)
+    unless ``loop_pass``; the runtime's own options again afterwards."""
+    cfg = impl.get_runtime().prog.config()
+    if loop_pass or not NO_PASS_ENABLED or cfg.arch not in (ti.x64, ti.arm64):
+        yield
+        return
+    before = cfg.make_cpu_multithreading_loop, cfg.default_cpu_block_dim
+    cfg.make_cpu_multithreading_loop, cfg.default_cpu_block_dim = False, NO_PASS_BLOCK
+    try:
+        yield
+    finally:
+        cfg.make_cpu_multithreading_loop, cfg.default_cpu_block_dim = before
 
 
 class PreparedKernel:
     """A ``ti.kernel`` whose launches after the first skip Taichi's Python argument handling."""
 
-    def __init__(self, kernel):
+    def __init__(self, kernel, loop_pass: bool = True):
         self._kernel = kernel
+        self._loop_pass = loop_pass
         self._primal = kernel._primal
         self._prog = None  # a weak reference to the Taichi program the plan below was made in
         self._plan = None  # per argument: "pack", "int", "uint" or "float"; None: Taichi's launch
@@ -67,15 +104,15 @@ class PreparedKernel:
     def __call__(self, *args):
         prog = impl.get_runtime().prog
         if self._prog is None or self._prog() is not prog:  # first launch, or a new runtime: Taichi compiles
-            result = self._kernel(*args)
+            result = self._taichi_launch(args)
             self._prepare(prog)
             return result
         if self._plan is None or not ENABLED:
-            return self._kernel(*args)
+            return self._taichi_launch(args)
         later = self._pack_arrays(args)
         if later is None:  # packs of other array types: another compiled instance, Taichi's launch
             self._plan = None
-            return self._kernel(*args)
+            return self._taichi_launch(args)
         ctx, fresh = self._ctx, self._ctx is None
         if fresh:
             ctx = self._compiled.make_launch_context()
@@ -105,6 +142,11 @@ class PreparedKernel:
             return None
         runtime_ops.sync()
         return getattr(ctx, f"get_struct_ret_{self._ret}")((0,))
+
+    def _taichi_launch(self, args):
+        """Taichi's own launch (which compiles a new instance), under this kernel's compile options."""
+        with _compile_options(self._loop_pass):
+            return self._kernel(*args)
 
     def _keep_context(self, ctx, prog, first: int, arrays: list) -> None:
         """On the CPU, keep ``ctx`` for the next launches with these packs, which then set only the

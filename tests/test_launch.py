@@ -101,3 +101,47 @@ def test_the_returned_number_is_taichis():
     stages.state.x.from_numpy(x)
     assert stages.first_non_finite(world.count) == 7
 
+
+
+def _fused_world(integrator: str) -> tq.World:
+    """A parallel world of per-particle forces only (drag, gravity): its tick is one fused loop,
+    compiled without Taichi's CPU loop pass (``prepared(..., loop_pass=False)``)."""
+    n = 20000
+    rng = np.random.default_rng(6)
+    world = tq.World(capacity=n, integrator=integrator, gravity=builders.GRAVITY, damping=0.9)
+    ids = world.add_particles(rng.uniform(-1.0, 1.0, (n, 2)), rng.uniform(-1.0, 1.0, (n, 2)), masses=1.0)
+    world.add(tq.Drag(ids, k1=0.1, k2=0.01))
+    return world
+
+
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4", "forest_ruth"])
+def test_a_fused_tick_without_the_loop_pass_gives_the_same_bits(integrator, monkeypatch):
+    """Each build in its own runtime, so that each compiles; the fused tick compiles with the pass
+    off, and the runtime's own compile options are back afterwards."""
+    from taichi.lang import impl
+
+    tq.init(arch="cpu", precision="f64")
+    cfg = impl.get_runtime().prog.config()
+    seen = []
+    options = launch._compile_options
+
+    @contextlib.contextmanager
+    def recording(loop_pass):
+        with options(loop_pass):
+            seen.append((loop_pass, cfg.make_cpu_multithreading_loop, cfg.default_cpu_block_dim))
+            yield
+
+    monkeypatch.setattr(launch, "_compile_options", recording)
+    world = _fused_world(integrator)
+    assert world.stages.code.fused and not world.stages.serial
+    without = _state_after(world, 6)
+    assert (False, False, launch.NO_PASS_BLOCK) in seen and (True, True, 32) in seen
+    assert cfg.make_cpu_multithreading_loop and cfg.default_cpu_block_dim != launch.NO_PASS_BLOCK
+    launch.NO_PASS_ENABLED = False
+    try:
+        tq.init(arch="cpu", precision="f64")
+        with_pass = _state_after(_fused_world(integrator), 6)
+    finally:
+        launch.NO_PASS_ENABLED = True
+        tq.init(arch="cpu", precision="f64")
+    assert without == with_pass

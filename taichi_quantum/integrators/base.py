@@ -192,7 +192,9 @@ class TickKernels:
         def run_parallel(d: Pack, n: ti.i32, dt: float, damp: float):
             owner.body(code, d, n, dt, damp)
 
-        self.run_serial, self.run_parallel = prepared(run_serial), prepared(run_parallel)
+        # a fused tick (per-particle forces only) is one loop whose body is the whole tick: faster
+        # without Taichi's CPU loop pass (launch.py)
+        self.run_serial, self.run_parallel = prepared(run_serial), prepared(run_parallel, loop_pass=not code.fused)
         if code.split:
             self.run_parallel = self._run_split
             self._code, self._owner = code, owner
