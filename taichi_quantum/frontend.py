@@ -29,6 +29,8 @@ installs nothing.
 """
 from __future__ import annotations
 
+import functools
+
 import taichi as ti
 from taichi.lang import kernel_impl
 from taichi.lang.ast import ast_transformer_utils
@@ -44,8 +46,8 @@ TAICHI_SOURCE_FILE = kernel_impl.getsourcefile
 _HEADED = ("For", "While", "FunctionDef", "If")
 
 _positions: dict = {}
-_sources: dict = {}
-_files: dict = {}
+_source_file = functools.cache(TAICHI_SOURCE_FILE)
+_cached_source_lines = functools.cache(TAICHI_SOURCE_LINES)
 
 
 def position_key(ctx, node) -> tuple:
@@ -66,18 +68,8 @@ def _pos_info(ctx, node) -> str:
 
 
 def _source_lines(func) -> tuple:
-    found = _sources.get(func)
-    if found is None:
-        found = _sources[func] = TAICHI_SOURCE_LINES(func)
-    lines, start = found
-    return list(lines), start
-
-
-def _source_file(func) -> str:
-    found = _files.get(func)
-    if found is None:
-        found = _files[func] = TAICHI_SOURCE_FILE(func)
-    return found
+    lines, start = _cached_source_lines(func)
+    return list(lines), start  # a fresh list: Taichi edits its copy
 
 
 def install() -> bool:

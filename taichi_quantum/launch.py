@@ -145,7 +145,9 @@ class PreparedKernel:
 
     def _taichi_launch(self, args):
         """Taichi's own launch (which compiles a new instance), under this kernel's compile options."""
-        with _compile_options(self._loop_pass):
+        if self._loop_pass:  # the runtime's own options: nothing to set around the launch
+            return self._kernel(*args)
+        with _compile_options(False):
             return self._kernel(*args)
 
     def _keep_context(self, ctx, prog, first: int, arrays: list) -> None:

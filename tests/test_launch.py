@@ -135,7 +135,7 @@ def test_a_fused_tick_without_the_loop_pass_gives_the_same_bits(integrator, monk
     world = _fused_world(integrator)
     assert world.stages.code.fused and not world.stages.serial
     without = _state_after(world, 6)
-    assert (False, False, launch.NO_PASS_BLOCK) in seen and (True, True, 32) in seen
+    assert seen == [(False, False, launch.NO_PASS_BLOCK)]  # only the fused tick set its options
     assert cfg.make_cpu_multithreading_loop and cfg.default_cpu_block_dim != launch.NO_PASS_BLOCK
     launch.NO_PASS_ENABLED = False
     try:

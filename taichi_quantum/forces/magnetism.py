@@ -263,9 +263,9 @@ class Magnetism(CoulombLaw, CoulombTree):
                     f += a
             elif ti.static(self._fast_math):
                 # init(fast_math=True) gives up portable bits, so the compiler may reassociate this
-                # one chain into vector lanes of its own choosing (and use an approximate rsqrt):
-                # measured on the 4,096-charge semi-implicit tick, f32, one thread, 18 ms with the
-                # lanes below -> 7.3 ms (e201542's plain loop under Taichi's default fast math: 9.3).
+                # one chain into vector lanes of its own choosing. Measured on the 4,096-charge
+                # semi-implicit tick, f32, one thread: 18 ms with the lanes below, 7.3 ms as one chain
+                # (e201542's plain loop under Taichi's default fast math: 9.3).
                 for t in range(p.members.shape[0]):
                     f += self.coulomb_force(xi - self.lane_position(lanes, t), kq * p.lane_q[t], eps)
             else:

@@ -24,8 +24,9 @@ GROUP = 32
 #: Iterations a CPU thread gets at least from Taichi 1.7.4's ``make_cpu_multithreaded_range_for``
 #: pass (on by default, see launch.py): it cuts a parallel range-for into one contiguous block per
 #: thread, of ``max(ceil(n / threads), 512)`` iterations, so a loop of fewer than 1,024 iterations
-#: ran on one thread of two. The walk's loop has one iteration per group of ``GROUP`` members (625 for the
-#: charges scene's 20,000), so :meth:`TreeWalk.walk_groups` spreads its groups over the threads.
+#: ran on one thread of two. The walk's loop has one iteration per group of ``GROUP`` members
+#: (625 for the charges scene's 20,000), so :meth:`TreeWalk.walk_groups` spreads its groups over
+#: the threads.
 CPU_MIN_BLOCK = 512
 #: Taichi's backends that compile through SPIR-V. The tree is not compiled for them: Taichi 1.7.4
 #: does not compile a tick kernel that inlines the walk (its dynamically indexed local arrays)
