@@ -35,18 +35,19 @@ def vector(value, name: str, dim: int) -> np.ndarray:
 
 
 def scalar(value, name: str, low: float | None = None, high: float | None = None,
-           low_open: bool = False) -> float:
-    """A finite real number in ``[low, high]`` (``(low, high]`` when ``low_open``)."""
+           low_open: bool = False, high_open: bool = False) -> float:
+    """A finite real number in ``[low, high]`` (an end excluded where ``low_open``/``high_open``)."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
     value = float(value)
     if not math.isfinite(value):
         raise ValueError(f"{name} must be finite, got {value}")
-    if low is not None and (value < low or (low_open and value == low)):
-        bracket = "(" if low_open else "["
-        raise ValueError(f"{name} must be in {bracket}{low}, {high if high is not None else 'inf'}], got {value}")
-    if high is not None and value > high:
-        raise ValueError(f"{name} must be in [{low}, {high}], got {value}")
+    below = low is not None and (value < low or (low_open and value == low))
+    beyond = high is not None and (value > high or (high_open and value == high))
+    if below or beyond:
+        interval = (f"{'(' if low_open else '['}{'-inf' if low is None else low}, "
+                    f"{'inf' if high is None else high}{')' if high_open else ']'}")
+        raise ValueError(f"{name} must be in {interval}, got {value}")
     return value
 
 

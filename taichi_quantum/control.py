@@ -1,66 +1,115 @@
 """The run-time settings of a world (Warp's ``Control``: what a user changes between frames).
 
-:class:`Control` is the part of :class:`~taichi_quantum.World` that holds the integrator choice,
-gravity, damping, the clock's ``delta`` and tick cap, and the divergence checks' settings. Each
-property checks its value first (``TypeError``/``ValueError`` naming it, the world unchanged),
-then writes it; none of them recompiles a kernel (gravity is an array the kernels read, the
-others are kernel arguments or host-side values). It works on the world's parts (``_clock``,
-``_monitor``, ``_state``, ``_integrator``) and on ``_check_alive``/``_before_change``/``_check_integrator_memory``.
+:class:`Control` is the part of :class:`~taichi_quantum.World` that owns them: the integrator,
+gravity and its switch, damping, the fixed-step clock (``delta``, the tick cap) and the divergence
+monitor (``check_every``, ``energy_growth_limit``). Each value is checked before it is written
+(``TypeError``/``ValueError`` naming it, nothing changed); none recompiles a kernel (gravity is a
+row of the state that the kernels read, the others are kernel arguments or host-side values).
+
+The integrators are kept one instance per scheme the world has run, made on first use: a switch
+away and back finds the same one, so implicit Euler's solver (settings, statistics, scratch)
+survives switches and ``World.solver`` is a view of it. A control knows nothing of the world above
+it: what a change needs of the world's other parts (that it is alive, the stages that take
+leapfrog's velocity lead out, the gravity row in its state) the world does around the control's
+check and write (``World.integrator``, ``World.gravity``).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from . import _checks
-from .integrators import INTEGRATORS, REGISTRY
+from . import _checks, arena
+from .clock import FixedStepClock
+from .diagnostics import DivergenceMonitor
+from .integrators import INTEGRATORS, REGISTRY, ImplicitEuler, ImplicitSolver, Integrator
+
+
+def default_gravity(dim: int) -> tuple:
+    """-9.81 m/s^2 along y."""
+    return (0.0, -9.81) + (0.0,) * (dim - 2)
 
 
 class Control:
-    """The run-time settings of :class:`~taichi_quantum.World` (see the module docstring)."""
+    """The run-time settings of one world (see the module docstring); the constructor checks every
+    value and allocates nothing."""
 
-    @staticmethod
-    def _check_delta(delta):
-        return None if delta is None else _checks.step(delta, "delta")
+    def __init__(self, dim: int, integrator: str = "rk4", gravity=None, gravity_enabled: bool = True,
+                 damping: float = 1.0, delta: float | None = 1 / 240, max_ticks_per_frame: int = 8,
+                 check_every: int = 100):
+        self.dim = dim
+        self._schemes: dict[str, Integrator] = {}
+        self.scheme = self.scheme_named(_checks.choice(integrator, "integrator", INTEGRATORS))
+        self._gravity = self.check_gravity(default_gravity(dim) if gravity is None else gravity)
+        self._gravity_enabled = _checks.boolean(gravity_enabled, "gravity_enabled")
+        self.damping = damping
+        self.clock = FixedStepClock(self._check_delta(delta), _checks.count(max_ticks_per_frame, "max_ticks_per_frame", 1))
+        self.monitor = DivergenceMonitor(_checks.count(check_every, "check_every", 0))
 
+    # -- the integrator ----------------------------------------------------------------------------
     @property
     def integrator(self) -> str:
-        return self._integrator.name
+        return self.scheme.name
 
-    @integrator.setter
-    def integrator(self, name: str) -> None:
-        self._check_alive()
+    def scheme_named(self, name: str) -> Integrator:
+        """This world's instance of integrator ``name`` (made on first use)."""
+        if name not in self._schemes:
+            self._schemes[name] = REGISTRY[name]()
+        return self._schemes[name]
+
+    def check_switch(self, name: str, generators, state) -> None:
+        """Raise unless the world of ``state`` and ``generators`` can switch to ``name``: a known
+        integrator that runs those generators, whose scratch (unless it holds it already) fits in the
+        memory available."""
         _checks.choice(name, "integrator", INTEGRATORS)
-        REGISTRY[name].check_generators(self._generators)
-        if name != self._integrator.name:
-            self._check_integrator_memory(name)
-            self._before_change()  # leapfrog's velocity is synchronised with x before switching
-            self._integrator = REGISTRY[name]()
+        cls = REGISTRY[name]
+        cls.check_generators(generators)
+        if not (name in self._schemes and self._schemes[name].nbytes):
+            runs, arrays = cls.layout(state.slots, state.dim, state.real)
+            if arrays:
+                arena.require(runs, arrays, f"integrator {name!r} (its scratch for capacity {state.capacity:,})")
 
+    def switch(self, name: str) -> None:
+        """Make ``name`` (passed by :meth:`check_switch`) the integrator. What it cached when it last
+        ran here is stale (the world dropped the leaving one's caches with its stages)."""
+        if name != self.scheme.name:
+            self.scheme = self.scheme_named(name)
+            self.scheme.invalidate(None, 0)
+
+    @property
+    def solver(self) -> ImplicitSolver:
+        return self.scheme_named(ImplicitEuler.name).solver
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the stores' rows the integrators hold (implicit Euler's scratch)."""
+        return sum(scheme.nbytes for scheme in self._schemes.values())
+
+    def destroy(self) -> None:
+        """Give the integrators' rows back (``World.close``)."""
+        for scheme in self._schemes.values():
+            scheme.destroy()
+
+    # -- gravity -----------------------------------------------------------------------------------
     @property
     def gravity(self) -> np.ndarray:
         return self._gravity.copy()
-
-    @gravity.setter
-    def gravity(self, value) -> None:
-        self._check_alive()
-        self._set_gravity(_checks.vector(value, "gravity", self.dim), self._gravity_enabled)
 
     @property
     def gravity_enabled(self) -> bool:
         return self._gravity_enabled
 
-    @gravity_enabled.setter
-    def gravity_enabled(self, value: bool) -> None:
-        self._check_alive()
-        self._set_gravity(self._gravity, _checks.boolean(value, "gravity_enabled"))
+    def check_gravity(self, value) -> np.ndarray:
+        return _checks.vector(value, "gravity", self.dim)
 
-    def _set_gravity(self, gravity: np.ndarray, enabled: bool) -> None:
-        """Set gravity and its switch (both checked): the integrator drops its caches first (they
-        hold accelerations under the old gravity), then the kernels' gravity row is written."""
-        self._before_change()
+    def set_gravity(self, gravity: np.ndarray, enabled: bool) -> None:
+        """Store gravity and its switch (both checked)."""
         self._gravity, self._gravity_enabled = gravity, enabled
-        self._write_gravity()
 
+    @property
+    def acceleration(self) -> np.ndarray:
+        """What the kernels add to every movable particle's acceleration: gravity, or zero when off."""
+        return self._gravity if self._gravity_enabled else np.zeros(self.dim)
+
+    # -- the other settings ------------------------------------------------------------------------
     @property
     def damping(self) -> float:
         """Fraction of velocity kept after one second (1 = no damping, 0 = stop at once)."""
@@ -68,58 +117,80 @@ class Control:
 
     @damping.setter
     def damping(self, value: float) -> None:
-        self._check_alive()
         self._damping = _checks.scalar(value, "damping", 0.0, 1.0)
+
+    @staticmethod
+    def _check_delta(delta):
+        return None if delta is None else _checks.step(delta, "delta")
 
     @property
     def delta(self) -> float | None:
-        return self._clock.delta
+        """The fixed tick length (s) of ``simulate`` and ``run``, or ``None`` (one tick per frame)."""
+        return self.clock.delta
 
     @delta.setter
     def delta(self, value) -> None:
-        self._check_alive()
-        self._clock.delta = self._check_delta(value)
+        self.clock.delta = self._check_delta(value)
 
     @property
     def max_ticks_per_frame(self) -> int:
-        return self._clock.max_ticks_per_frame
+        """Cap on ticks per ``simulate`` call; time beyond it is dropped (``dropped_time``)."""
+        return self.clock.max_ticks_per_frame
 
     @max_ticks_per_frame.setter
     def max_ticks_per_frame(self, value: int) -> None:
-        self._clock.max_ticks_per_frame = _checks.count(value, "max_ticks_per_frame", 1)
+        self.clock.max_ticks_per_frame = _checks.count(value, "max_ticks_per_frame", 1)
 
     @property
     def check_every(self) -> int:
-        return self._monitor.check_every
+        """Ticks between divergence checks (0: none)."""
+        return self.monitor.check_every
 
     @check_every.setter
     def check_every(self, value: int) -> None:
-        self._monitor.check_every = _checks.count(value, "check_every", 0)
-
-    def _write_gravity(self) -> None:
-        self._state.write_gravity(self._gravity if self._gravity_enabled else np.zeros(self.dim))
+        self.monitor.check_every = _checks.count(value, "check_every", 0)
 
     @property
     def energy_growth_limit(self) -> float:
-        """How far the energy may grow before :meth:`check_energy` calls it a blow-up: a particle's
+        """How far the energy may grow before ``check_energy`` calls it a blow-up: a particle's
         kinetic energy above ``energy_growth_limit * energy_reference`` raises. A real number > 1, or
         ``math.inf`` to switch the energy criterion off (default ``DEFAULT_ENERGY_GROWTH_LIMIT``)."""
-        return self._monitor.energy_growth_limit
+        return self.monitor.energy_growth_limit
 
     @energy_growth_limit.setter
     def energy_growth_limit(self, value: float) -> None:
-        self._monitor.energy_growth_limit = value
+        self.monitor.energy_growth_limit = value
 
     @property
     def energy_reference(self) -> float | None:
         """The energy scale (J) the growth limit is relative to: ``sum_i (K_i + |U_i|)`` over the
         particles (kinetic energy and each particle's share of the potential energy, as in
-        :meth:`energy`), taken at the start of the first tick after particles or generators were
-        added or :meth:`reset_energy_reference` was called (``respawn`` keeps it); ``None`` until then
+        ``energy()``), taken at the start of the first tick after particles or generators were
+        added or ``reset_energy_reference()`` was called (``respawn`` keeps it); ``None`` until then
         (or while it is zero)."""
-        return self._monitor.energy_reference
+        return self.monitor.energy_reference
 
-    def reset_energy_reference(self) -> None:
-        """Take the energy reference again at the start of the next tick (e.g. after a scene's reset
-        or after putting much energy in on purpose)."""
-        self._monitor.forget_reference()
+    # -- snapshots ---------------------------------------------------------------------------------
+    #: The constructor's arguments as a snapshot's settings name them.
+    ARGUMENTS = ("integrator", "gravity", "gravity_enabled", "damping", "delta", "max_ticks_per_frame", "check_every")
+
+    def checkpoint(self) -> dict:
+        """The settings, the clock, the monitor's reference and the integrator's caches as plain values."""
+        monitor = self.monitor
+        return {"integrator": self.integrator, "integrator_settings": self.solver.checkpoint(),
+                "gravity": [float(g) for g in self._gravity], "gravity_enabled": self._gravity_enabled,
+                "damping": self._damping, "delta": self.delta, "max_ticks_per_frame": self.max_ticks_per_frame,
+                "check_every": self.check_every, "energy_growth_limit": monitor.energy_growth_limit,
+                "energy_reference": monitor.energy_reference, "energy_reference_due": monitor.reference_due,
+                "last_dt": monitor.last_dt, **self.clock.checkpoint(), **self.scheme.checkpoint()}
+
+    def restore(self, settings: dict) -> None:
+        """Restore the rest of :meth:`checkpoint` once the world's particles and generators are back
+        (adding them resets the clock-free caches and the reference restored here)."""
+        self.solver.restore(settings["integrator_settings"])
+        monitor = self.monitor
+        monitor.energy_growth_limit = settings["energy_growth_limit"]
+        self.clock.restore(settings["time"], settings["tick_time"], settings["ticks"], settings["dropped_time"])
+        self.scheme.restore(settings["acc_valid"], settings["lead"])
+        monitor.energy_reference, monitor.reference_due = settings["energy_reference"], settings["energy_reference_due"]
+        monitor.last_dt = settings["last_dt"]

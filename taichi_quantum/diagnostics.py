@@ -14,10 +14,12 @@ time it trips the default limit (reset the reference after such input, or raise 
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 
 from . import _checks
+from .errors import SimulationDiverged
 
 #: Default ``World.energy_growth_limit``: a particle with a million times the world's whole energy
 #: scale is a blow-up, not physics (stable runs stay within a few times it).
@@ -87,6 +89,23 @@ class DivergenceMonitor:
         e_kin, e_pot = state.energy_shares(n)
         self.set_reference(exact_sum(e_kin.tolist() + np.abs(e_pot).tolist()))
 
+    @staticmethod
+    def check_finite(stages, n: int, where: tuple, cause: Callable[[], str]) -> None:
+        """Raise :class:`SimulationDiverged` at ``where`` (ticks, tick time) if one of the ``n``
+        particles' positions or velocities is not finite: one reduction on the device, its result
+        back. ``cause()`` words the likely cause (asked only then)."""
+        first = stages.first_non_finite(n)
+        if first < n:
+            raise SimulationDiverged(*where, int(first), cause())
+
+    def check_energy(self, state, inv_mass: np.ndarray, n: int, serial: bool, where: tuple,
+                     cause: Callable[[], str]) -> None:
+        """Raise :class:`SimulationDiverged` at ``where`` if a particle's kinetic energy is above the
+        bound (:meth:`energy_violation`)."""
+        found = self.energy_violation(state, inv_mass, n, serial)
+        if found is not None:
+            raise SimulationDiverged(*where, found[0], cause(), "energy", found[1])
+
     def energy_violation(self, state, inv_mass: np.ndarray, n: int, serial: bool) -> tuple[int, str] | None:
         """(lowest particle, what was found) if a particle's kinetic energy is above the bound:
         one reduction kernel on the device (the state stays there), deterministic (integer min)."""
@@ -131,3 +150,12 @@ def likely_cause(generators, inv_mass, integrator, dt: float | None) -> str:
         return (f"drag: k1 dt / m = {rate * dt:.3g}, explicit integrators need it below about 2 "
                 "(smaller delta, weaker drag or heavier particles)")
     return "a step too large for the forces (try a smaller delta, more damping or a stabler integrator)"
+
+
+def implicit_blow_up(where: tuple, v: np.ndarray) -> SimulationDiverged:
+    """What an implicit tick that met a non-finite system at ``where`` (ticks, tick time) reports:
+    the fastest particle of the velocities ``v`` (the tick was not applied)."""
+    speed = np.nan_to_num(np.linalg.norm(v, axis=1), nan=np.inf)
+    return SimulationDiverged(*where, int(np.argmax(speed)),
+                              "the state had already blown up (its forces overflow); the tick was not applied",
+                              "non_finite", "makes the implicit step's linear system non-finite")

@@ -88,6 +88,11 @@ class ParticleState:
     def fields(self) -> dict:
         return self.store.fields
 
+    @property
+    def alive(self) -> bool:
+        """Whether the rows are still this state's: not destroyed, and no ``tq.init`` since."""
+        return self.world is not None and self._generation == runtime.RUNTIME.generation
+
     def set_header(self, values) -> None:
         """Give the world a header run holding ``values`` (ints: its generators' bases and lengths)."""
         self._release_header()
@@ -106,7 +111,7 @@ class ParticleState:
     def destroy(self, render: bool = True) -> None:
         """Give the rows back (their store keeps them for the next world); ``render``: also destroy
         the GGUI render field's tree, if one was made."""
-        if self._generation == runtime.RUNTIME.generation and self.world is not None:
+        if self.alive:
             self._release_header()
             self.store.release("particles", self.first, self.slots)
             self.store.release("worlds", self.world, 1)

@@ -19,25 +19,34 @@ from __future__ import annotations
 import numpy as np
 
 from . import _checks, arena
-from .clock import FixedStepClock
 from .control import Control
-from .diagnostics import DivergenceMonitor, exact_sum, likely_cause
-from .errors import SimulationDiverged
+from .diagnostics import exact_sum, implicit_blow_up, likely_cause
 from .forces import Binding, ForceGenerator
-from .forces.base import generator_store
 from .integrators import INTEGRATORS, REGISTRY, ImplicitSolver, StepContext, Stages
-from .integrators.cg_kernels import scratch_layout, scratch_lengths, scratch_store
 from .particles import Particles
+from .registry import Registry
 from .runtime import RUNTIME, require_init
 from .snapshot import load_checkpoint, save_checkpoint
 from .state import ParticleState, padded_length, state_store
 
 
-def _default_gravity(dim: int) -> tuple:
-    return (0.0, -9.81) + (0.0,) * (dim - 2)
+def _setting(name: str) -> property:
+    """A World property that is its :class:`Control`'s ``name``, written there once the world is alive."""
+    held = getattr(Control, name)
+
+    def write(world, value) -> None:
+        world._check_alive()
+        setattr(world._control, name, value)
+
+    return property(lambda world: getattr(world._control, name), write if held.fset else None, doc=held.__doc__)
 
 
-class World(Control):
+def _clock_reading(name: str, doc: str) -> property:
+    """A read-only World property that is its clock's ``name``."""
+    return property(lambda world: getattr(world._control.clock, name), doc=doc)
+
+
+class World:
     """A fixed-capacity particle world (its run-time settings: :class:`~taichi_quantum.control.Control`).
 
     capacity: most particles it can hold (fields are allocated once). dim: 2 or 3.
@@ -62,26 +71,15 @@ class World(Control):
                  max_ticks_per_frame: int = 8, check_every: int = 100):
         generation = require_init()
         capacity, dim = self._check_size(capacity, dim, integrator)
-        gravity = _checks.vector(_default_gravity(dim) if gravity is None else gravity, "gravity", dim)
-        gravity_enabled = _checks.boolean(gravity_enabled, "gravity_enabled")
-        damping = _checks.scalar(damping, "damping", 0.0, 1.0)
-        delta = self._check_delta(delta)
-        max_ticks = _checks.count(max_ticks_per_frame, "max_ticks_per_frame", 1)
-        check_every = _checks.count(check_every, "check_every", 0)
+        control = Control(dim, integrator, gravity, gravity_enabled, damping, delta, max_ticks_per_frame, check_every)
 
         self._generation = generation
         self._closed = False
+        self._control = control
         self._state = ParticleState(capacity, dim, RUNTIME.real)
         self._particles = Particles(self._state)
-        self._generators: list[ForceGenerator] = []
-        self._stages: Stages | None = None
-        self._integrator = REGISTRY[integrator]()
-        self._gravity, self._gravity_enabled = gravity, gravity_enabled
-        self._damping = damping
-        self._clock = FixedStepClock(delta, max_ticks)
-        self._monitor = DivergenceMonitor(check_every)
-        self._solver = ImplicitSolver()  # implicit_euler's settings and fields: kept across switches
-        self._write_gravity()
+        self._registry = Registry(self._state)
+        self._state.write_gravity(control.acceleration)
 
     @staticmethod
     def _check_size(capacity, dim, integrator: str, generators: tuple = ()) -> tuple[int, int]:
@@ -94,15 +92,10 @@ class World(Control):
             raise ValueError(f"dim must be 2 or 3, got {dim}")
         _checks.choice(integrator, "integrator", INTEGRATORS)
         real, slots = RUNTIME.real, padded_length(capacity + 1)
-        arrays = ParticleState.layout(capacity, dim, real)
-        runs = [(state_store(dim, real), {"particles": slots, "worlds": 1})]
-        if REGISTRY[integrator].implicit:
-            arrays += scratch_layout(slots, dim, real)
-            runs.append((scratch_store(dim, real), scratch_lengths(slots)))
-        for gen in generators:
-            if isinstance(gen, ForceGenerator):
-                arrays += gen.declared(slots, dim, real)
-                runs.append((generator_store(type(gen), dim, real), gen.lengths_in(slots, dim, real)))
+        runs, arrays = [(state_store(dim, real), {"particles": slots, "worlds": 1})], ParticleState.layout(capacity, dim, real)
+        for part_runs, part_arrays in [REGISTRY[integrator].layout(slots, dim, real)] + [
+                gen.layout(slots, dim, real) for gen in generators if isinstance(gen, ForceGenerator)]:
+            runs, arrays = runs + part_runs, arrays + part_arrays
         arena.require(runs, arrays, f"capacity {capacity:,} (dim {dim}, {RUNTIME.precision}, {integrator}"
                                     f"{f', {len(generators)} generators' if generators else ''})")
         return capacity, dim
@@ -124,11 +117,9 @@ class World(Control):
             return
         self._closed = True
         if self._generation == RUNTIME.generation:  # after a re-init Taichi has freed them already
-            for gen in self._generators:
-                gen.destroy()
-            self._solver.destroy()
+            self._registry.destroy()
+            self._control.destroy()
             self._state.destroy(render)
-        self._stages = None
 
     def __del__(self) -> None:
         # A world dropped without close() gives its rows back to the stores, so a process that
@@ -167,17 +158,9 @@ class World(Control):
         """What the world is made of: (settings and clock as plain values, particle arrays,
         generators as ``(class name, constructor arguments)`` in registration order)."""
         self._check_alive()
-        monitor = self._monitor
-        settings = {
-            "capacity": self.capacity, "dim": self.dim, "count": self.count,
-            "integrator": self.integrator, "integrator_settings": self._solver.checkpoint(),
-            "gravity": [float(g) for g in self._gravity], "gravity_enabled": self._gravity_enabled,
-            "damping": self._damping, "delta": self.delta,
-            "max_ticks_per_frame": self.max_ticks_per_frame, "check_every": self.check_every,
-            "energy_growth_limit": monitor.energy_growth_limit, "energy_reference": monitor.energy_reference,
-            "energy_reference_due": monitor.reference_due, "last_dt": monitor.last_dt,
-            **self._clock.checkpoint(), **self._integrator.checkpoint()}
-        generators = [(type(gen).__name__, gen.checkpoint()) for gen in self._generators]
+        self._sync_forces()
+        settings = {"capacity": self.capacity, "dim": self.dim, "count": self.count, **self._control.checkpoint()}
+        generators = [(type(gen).__name__, gen.checkpoint()) for gen in self.generators]
         return settings, self._particles.checkpoint(), generators
 
     @classmethod
@@ -186,22 +169,14 @@ class World(Control):
         objects). The memory of the whole world, its generators' registries included, is checked
         before it is made; the constructor and setters check every value; on any failure the
         half-built world is closed, so nothing leaks."""
-        keys = ("capacity", "dim", "integrator", "gravity", "gravity_enabled", "damping", "delta",
-                "max_ticks_per_frame", "check_every")
+        keys = ("capacity", "dim") + Control.ARGUMENTS
         cls._check_size(settings["capacity"], settings["dim"], settings["integrator"], tuple(generators))
         world = cls(**{key: settings[key] for key in keys})
         try:
-            world._solver.restore(settings["integrator_settings"])
-            world.energy_growth_limit = settings["energy_growth_limit"]
             world._particles.restore(**particles)
             for gen in generators:
                 world.add(gen)
-            # last: add() resets the caches these describe
-            world._clock.restore(settings["time"], settings["tick_time"], settings["ticks"], settings["dropped_time"])
-            world._integrator.restore(settings["acc_valid"], settings["lead"])
-            monitor = world._monitor
-            monitor.energy_reference, monitor.reference_due = settings["energy_reference"], settings["energy_reference_due"]
-            monitor.last_dt = settings["last_dt"]
+            world._control.restore(settings)  # last: add() resets the caches it describes
         except BaseException:
             world.close()
             raise
@@ -228,63 +203,97 @@ class World(Control):
         0 once closed or after a new ``tq.init``."""
         if self._closed or self._generation != RUNTIME.generation:
             return 0
-        return self._state.nbytes + sum(gen.nbytes for gen in self._generators) + self._solver.nbytes
+        return self._state.nbytes + self._registry.nbytes + self._control.nbytes
 
-    @property
-    def time(self) -> float:
-        """Simulated clock (s): the sum of the frame times given to ``simulate`` (and ``tick``/``run``)."""
-        return self._clock.time
-
-    @property
-    def tick_time(self) -> float:
-        """Timestamp (s) of the state: the sum of the tick lengths run so far."""
-        return self._clock.tick_time
-
-    @property
-    def ticks(self) -> int:
-        """Ticks run since creation."""
-        return self._clock.ticks
-
-    @property
-    def dropped_time(self) -> float:
-        """Seconds of frame time dropped by the tick cap, in total (slow motion)."""
-        return self._clock.dropped_time
+    time = _clock_reading("time", "Simulated clock (s): the sum of the frame times given to ``simulate`` "
+                                  "(and ``tick``/``run``).")
+    tick_time = _clock_reading("tick_time", "Timestamp (s) of the state: the sum of the tick lengths run so far.")
+    ticks = _clock_reading("ticks", "Ticks run since creation.")
+    dropped_time = _clock_reading("dropped_time", "Seconds of frame time dropped by the tick cap, in total (slow motion).")
 
     @property
     def generators(self) -> tuple:
-        return tuple(self._generators)
+        return tuple(self._registry.generators)
 
     @property
     def stages(self) -> Stages:
-        """The stage functions and helper kernels for the current set of generators (built again
-        when a field store they read has grown)."""
-        if self._stages is None or self._stages.stale():
-            self._stages = Stages(self._state, tuple(self._generators))
-        return self._stages
+        """The stage functions and helper kernels for the current generators (``Registry.stages``)."""
+        return self._registry.stages
 
     @property
     def solver(self) -> ImplicitSolver:
-        """The ``implicit_euler`` solver: settings (``tolerance``, ``max_iterations``, ``on_failure``)
-        and the last implicit tick's ``iterations``/``residual``/``converged``; it belongs to the world,
-        so its settings survive integrator switches."""
-        return self._solver
+        """A view of the ``implicit_euler`` integrator's solver: settings (``tolerance``, ``max_iterations``,
+        ``on_failure``, ``preconditioner``) and the last implicit tick's ``iterations``/``residual``/
+        ``converged``; the world keeps that integrator while another runs, so they survive switches."""
+        return self._control.solver
 
-    def _check_integrator_memory(self, name: str) -> None:
-        """Before a switch to the integrator ``name``: its solver's scratch, allocated at its first
-        tick, must fit (``Control.integrator``)."""
-        if REGISTRY[name].implicit and not self._solver.nbytes:
-            slots, dim, real = self._state.slots, self.dim, self._state.real
-            arena.require([(scratch_store(dim, real), scratch_lengths(slots))], scratch_layout(slots, dim, real),
-                          f"integrator {name!r} (its solver's scratch for capacity {self.capacity:,})")
+    # -- run-time settings (owned by the control; see ``control``) ---------------------------------
+    damping = _setting("damping")
+    delta = _setting("delta")
+    max_ticks_per_frame = _setting("max_ticks_per_frame")
+    check_every = _setting("check_every")
+    energy_growth_limit = _setting("energy_growth_limit")
+    energy_reference = _setting("energy_reference")
+
+    def reset_energy_reference(self) -> None:
+        """Take the energy reference again at the start of the next tick (e.g. after a scene's reset
+        or after putting much energy in on purpose)."""
+        self._control.monitor.forget_reference()
+
+    @property
+    def integrator(self) -> str:
+        """The integrator's name (one of ``INTEGRATORS``); a switch is checked first (the generators,
+        the memory of its scratch), then leapfrog's velocity lead is taken out, never recompiling."""
+        return self._control.integrator
+
+    @integrator.setter
+    def integrator(self, name: str) -> None:
+        self._check_alive()
+        self._control.check_switch(name, self.generators, self._state)
+        if name != self.integrator:
+            self._before_change()
+            self._control.switch(name)
+
+    @property
+    def gravity(self) -> np.ndarray:
+        """Gravity (dim,), m/s^2: the acceleration of every movable particle while enabled."""
+        return self._control.gravity
+
+    @gravity.setter
+    def gravity(self, value) -> None:
+        self._check_alive()
+        self._set_gravity(self._control.check_gravity(value), self._control.gravity_enabled)
+
+    @property
+    def gravity_enabled(self) -> bool:
+        return self._control.gravity_enabled
+
+    @gravity_enabled.setter
+    def gravity_enabled(self, value: bool) -> None:
+        self._check_alive()
+        self._set_gravity(self._control.gravity, _checks.boolean(value, "gravity_enabled"))
+
+    def _set_gravity(self, gravity: np.ndarray, enabled: bool) -> None:
+        """Checked gravity and switch: the caches (accelerations under the old gravity), then the row."""
+        self._before_change()
+        self._control.set_gravity(gravity, enabled)
+        self._state.write_gravity(self._control.acceleration)
 
     def _before_change(self) -> None:
         """Called before anything that changes the forces or the state outside a tick: the
         integrator drops its caches (leapfrog synchronises its leading velocity with x first)."""
         self._check_alive()
-        # The stages only where a velocity lead is to be taken out (leapfrog; a loaded leapfrog
-        # world holds one before its stages were ever built): building them for every change
-        # would make a structure's code at each add() of a world under construction.
-        self._integrator.invalidate(self.stages if self._integrator.lead else None, self.count)
+        # The stages only where a velocity lead is to be taken out (leapfrog): building them at every
+        # change would make a structure's code at each add() of a world under construction.
+        scheme = self._control.scheme
+        scheme.invalidate(self.stages if scheme.lead else None, self.count)
+        self._registry.seen()
+
+    def _sync_forces(self) -> None:
+        """Drop the integrator's caches if a generator's parameters were written since they were made
+        (the one way a parameter change reaches the world; the caches hang on the state it leaves)."""
+        if self._registry.behind():
+            self._before_change()
 
     # -- particles ---------------------------------------------------------------------------------
     def add_particles(self, positions, velocities=None, masses=1.0, charges=0.0) -> np.ndarray:
@@ -297,7 +306,7 @@ class World(Control):
         rows = self._particles.check_new(positions, velocities, masses, charges)
         self._before_change()
         ids = self._particles.append(*rows)
-        self._monitor.forget_reference()
+        self._control.monitor.forget_reference()
         return ids
 
     def respawn(self, ids, positions, velocities=None, masses=None, charges=None) -> None:
@@ -324,19 +333,10 @@ class World(Control):
         again for the new set of generators (compiled at the next tick). A registry that would not
         fit in the memory available raises ``ValueError`` before anything changes."""
         self._check_alive()
-        if not isinstance(generator, ForceGenerator):
-            raise TypeError(f"add() takes a force generator (Drag, Spring, ...), got {type(generator).__name__}")
-        generator.check_binding(self.count, self.dim)
-        self._integrator.check_generators((generator,))
-        slots, real = self._state.slots, self._state.real
-        arena.require([(generator_store(type(generator), self.dim, real), generator.lengths_in(slots, self.dim, real))],
-                      generator.declared(slots, self.dim, real),
-                      f"generator ({type(generator).__name__} of {generator.size:,} entries)")
+        self._registry.check(generator, self.count, self._control.scheme)
         self._before_change()
-        generator.bind(Binding(self._state, lambda: self.count, self.positions, self._before_change))
-        self._generators.append(generator)
-        self._stages = None
-        self._monitor.forget_reference()
+        self._registry.add(generator, Binding(self._state, lambda: self.count, self.positions))
+        self._control.monitor.forget_reference()
         return generator
 
     # -- the clock ---------------------------------------------------------------------------------
@@ -354,9 +354,9 @@ class World(Control):
         """
         self._check_alive()
         ticks = _checks.count(ticks, "ticks", 1)
-        if dt is None and self._clock.delta is None:
+        if dt is None and self.delta is None:
             raise ValueError("dt must be given when the world has no delta (delta=None)")
-        self._advance(ticks, _checks.step(self._clock.delta if dt is None else dt, "dt"), add_time=True)
+        self._advance(ticks, _checks.step(self.delta if dt is None else dt, "dt"), add_time=True)
         return ticks
 
     def simulate(self, frame_dt: float) -> int:
@@ -369,7 +369,7 @@ class World(Control):
         """
         self._check_alive()
         frame_dt = _checks.step(frame_dt, "frame_dt")
-        clock = self._clock
+        clock = self._control.clock
         if clock.delta is None:
             clock.add_time(frame_dt)
             self._advance(1, frame_dt)
@@ -385,8 +385,10 @@ class World(Control):
     def _advance(self, ticks: int, dt: float, add_time: bool = False) -> None:
         """Run ``ticks`` ticks of ``dt`` in batches that end at each divergence check (with
         ``add_time``, each batch also adds its ticks to ``time``, as ``tick`` does)."""
-        monitor, clock, n = self._monitor, self._clock, self.count
-        damp = self._damping ** dt  # v(t + dt) = v(t) * damping^dt: exact for v' = ln(damping) v
+        self._sync_forces()
+        control, n = self._control, self.count
+        monitor, clock = control.monitor, control.clock
+        damp = control.damping ** dt  # v(t + dt) = v(t) * damping^dt: exact for v' = ln(damping) v
         while ticks:
             if monitor.wants_reference():
                 self._take_energy_reference()  # before the tick: a blow-up in the first ticks counts
@@ -396,16 +398,13 @@ class World(Control):
                 clock.add_time(dt, batch)
             failure = None
             if n:
-                ctx = StepContext(n, dt, damp, clock.ticks, self._solver)
-                failure = self._integrator.advance(self.stages, ctx, batch)
+                failure = control.scheme.advance(self.stages, StepContext(n, dt, damp, clock.ticks), batch)
             clock.ticked(dt, batch if failure is None else failure.ticks_done)
             monitor.last_dt = dt
             if failure is not None:
                 if add_time:  # time includes the failed tick, as a loop of tick() would have it
                     clock.add_time(dt, failure.ticks_done + 1 - batch)
-                if failure.error is not None:
-                    raise failure.error
-                self._implicit_diverged()
+                raise failure.error or implicit_blow_up(self._where(), self._state.read_rows(n, "v"))
             ticks -= batch
             if batch == until:
                 self.check_divergence()
@@ -423,45 +422,34 @@ class World(Control):
     def check_finite(self) -> None:
         """Raise :class:`SimulationDiverged` if a position or velocity is not finite (one reduction
         on the device; only its result comes back)."""
-        n = self.count
-        if not n:
-            return
-        first = self.stages.first_non_finite(n)
-        if first < n:
-            raise SimulationDiverged(self.ticks, self.tick_time, int(first), self._likely_cause())
+        if self.count:
+            self._control.monitor.check_finite(self.stages, self.count, self._where(), self._likely_cause)
 
     def check_energy(self) -> None:
         """Raise :class:`SimulationDiverged` if a particle's kinetic energy ``m |v|^2 / 2`` exceeds
         ``energy_growth_limit * energy_reference`` (see :mod:`taichi_quantum.diagnostics`).
 
-        Cheap: one reduction kernel returns the lowest offending id (the state stays on the device);
-        the reference itself is taken once, with :meth:`energy`, after a change of particles or
-        generators. The fixed-order (``atomic_min``) result is deterministic.
-        """
-        n = self.count
-        if self._monitor.energy_reference is None:
+        One deterministic reduction kernel (``atomic_min`` of ids) returns the lowest offending id; the
+        reference itself is taken once, with :meth:`energy`, after a change of particles or generators."""
+        if self._control.monitor.energy_reference is None:
             self._take_energy_reference()
-            return
-        found = self._monitor.energy_violation(self._state, self._particles.inv_mass, n, self.stages.serial)
-        if found is not None:
-            raise SimulationDiverged(self.ticks, self.tick_time, found[0], self._likely_cause(), "energy", found[1])
+        elif self.count:
+            self._control.monitor.check_energy(self._state, self._particles.inv_mass, self.count, self.stages.serial,
+                                               self._where(), self._likely_cause)
 
     def _take_energy_reference(self) -> None:
         """Set ``energy_reference`` to the current energy scale (None while it is zero)."""
-        if self.count and self._monitor.energy_check_on:
+        monitor = self._control.monitor
+        if self.count and monitor.energy_check_on:
             self.energy()
-        self._monitor.take_reference(self._state, self.count)
+        monitor.take_reference(self._state, self.count)
+
+    def _where(self) -> tuple[int, float]:  # what a divergence report names
+        return self.ticks, self.tick_time
 
     def _likely_cause(self) -> str:
-        return likely_cause(self._generators, self._particles.inv_mass, type(self._integrator),
-                            self._monitor.last_dt)
-
-    def _implicit_diverged(self) -> None:
-        """An implicit tick met a non-finite system: report the fastest particle."""
-        speed = np.nan_to_num(np.linalg.norm(self._state.read_rows(self.count, "v"), axis=1), nan=np.inf)
-        raise SimulationDiverged(self.ticks, self.tick_time, int(np.argmax(speed)),
-                                 "the state had already blown up (its forces overflow); the tick was not applied",
-                                 "non_finite", "makes the implicit step's linear system non-finite")
+        control = self._control
+        return likely_cause(self.generators, self._particles.inv_mass, type(control.scheme), control.monitor.last_dt)
 
     # -- reading the state -------------------------------------------------------------------------
     def positions(self) -> np.ndarray:
@@ -474,7 +462,7 @@ class World(Control):
         velocity is synchronised: ``v - lead * a``)."""
         self._check_alive()
         v = self._state.read_rows(self.count, "v")
-        lead = self._integrator.lead
+        lead = self._control.scheme.lead
         if lead:
             v -= lead * self._state.read_rows(self.count, "a")
         return v
@@ -499,7 +487,7 @@ class World(Control):
         n = self.count
         if not n:
             return {"kinetic": 0.0, "potential": 0.0, "total": 0.0}
-        self.stages.energy(n, self._integrator.lead)
+        self.stages.energy(n, self._control.scheme.lead)
         e_kin, e_pot = self._state.energy_shares(n)
         kinetic, potential = exact_sum(e_kin.tolist()), exact_sum(e_pot.tolist())
         return {"kinetic": kinetic, "potential": potential, "total": kinetic + potential}

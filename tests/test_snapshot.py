@@ -158,8 +158,10 @@ def test_settings_and_generators_round_trip(make_world, loaded, tmp_path):
 
 #: The parts a World is made of: every one is in its checkpoint (the fields, kernels and runtime
 #: bookkeeping are rebuilt; the integrator is saved by name and caches, the solver by its settings).
-PARTS = {"_generation", "_closed", "_state", "_particles", "_generators", "_stages", "_integrator", "_gravity",
-         "_gravity_enabled", "_damping", "_clock", "_monitor", "_solver"}
+PARTS = {"_generation", "_closed", "_state", "_particles", "_registry", "_control"}
+#: The parts of its control (the settings): the integrators are saved by the current one's name and
+#: caches, the solver by its settings and statistics.
+CONTROL_PARTS = {"dim", "_schemes", "scheme", "_gravity", "_gravity_enabled", "_damping", "clock", "monitor"}
 
 
 def test_every_world_attribute_is_restored(make_world, loaded, tmp_path):
@@ -170,7 +172,7 @@ def test_every_world_attribute_is_restored(make_world, loaded, tmp_path):
     assert world.energy_reference is not None
     world.save(tmp_path / "s.npz")
     copy = loaded(tmp_path / "s.npz")
-    assert set(vars(world)) == PARTS
+    assert set(vars(world)) == PARTS and set(vars(world._control)) == CONTROL_PARTS
     (mine, mine_rows, mine_gens), (theirs, their_rows, their_gens) = world.to_checkpoint(), copy.to_checkpoint()
     assert mine.keys() == theirs.keys()
     for name in mine:

@@ -33,11 +33,8 @@ WIND = textwrap.dedent('''
         snapshot_fields = (("ids", "ids"), ("velocity", "array"), ("k", "array"))
         POOLS = {"particles": (tq.Array("k"),), "instance": (tq.Array("wind", "vector"),)}
 
-        def _write_wind(self):
-            self._write("wind", self._velocity[None])
-
-        k = tq.Parameter(per_item(), doc="Coefficients (N s/m), one per id.")
-        velocity = tq.Parameter(same_shape, _write_wind, "The wind's velocity (dim,), m/s.")
+        k = tq.Parameter(per_item(), doc="Coefficients (N s/m), one per id.", array="k")
+        velocity = tq.Parameter(same_shape, doc="The wind's velocity (dim,), m/s.", array="wind")
 
         def __init__(self, ids, velocity, k=1.0):
             super().__init__()
@@ -47,10 +44,6 @@ WIND = textwrap.dedent('''
 
         def lengths(self, slots):
             return {"particles": slots, "instance": 1}
-
-        def _upload(self):
-            self._write("k", self._per_particle(self._k))
-            self._write_wind()
 
         def max_damping_rate(self, inv_mass):
             return float((self._k * inv_mass[self._ids]).max())

@@ -102,7 +102,7 @@ def test_run_time_parameters_do_not_recompile(make_world):
     drag = world.add(tq.Drag(ids, k1=0.1, k2=0.0))
     world.tick(1e-3)
     stages = world.stages
-    tick_kernel = type(world._integrator).tick_kernels(stages.code).run_serial
+    tick_kernel = type(world._control.scheme).tick_kernels(stages.code).run_serial
     before = world.positions()
     spring.stiffness = 1000.0
     anchor.anchors = [[0.3, 0.2]]

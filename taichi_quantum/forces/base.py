@@ -91,12 +91,16 @@ class Parameter:
     ``gen.name`` returns a copy of the value (NumPy arrays are copied, so callers cannot change a
     registry behind the world's back); ``gen.name = value`` runs ``check(gen, value, name)`` (which
     raises ``TypeError``/``ValueError`` before anything changes), then stores it and, once the
-    generator is bound, rewrites its fields with ``write(gen)`` (a function of the generator, e.g.
-    the class's method defined above the parameter; default: ``gen._upload()``, the whole registry).
+    generator is bound, rewrites its fields: the one array named ``array`` (laid out as its pool
+    says, :meth:`ForceGenerator.write_array`), else ``write(gen)`` (a function of the generator,
+    for a parameter that fills several arrays), else the whole registry (``gen._upload()``).
     """
 
-    def __init__(self, check: Callable, write: Callable[["ForceGenerator"], None] | None = None, doc: str = ""):
-        self.check, self.write, self.__doc__ = check, write, doc
+    def __init__(self, check: Callable, write: Callable[["ForceGenerator"], None] | None = None, doc: str = "",
+                 *, array: str | None = None):
+        if write is not None and array is not None:
+            raise TypeError("a Parameter takes write or array, not both")
+        self.check, self.write, self.array, self.__doc__ = check, write, array, doc
 
     def __set_name__(self, owner, name: str) -> None:
         self.name, self.slot = name, "_" + name
@@ -108,19 +112,18 @@ class Parameter:
         return value.copy() if isinstance(value, np.ndarray) else value
 
     def __set__(self, gen, value) -> None:
-        gen._set(self.slot, self.check(gen, value, self.name), self.write)
+        gen._set(self, self.check(gen, value, self.name))
 
 
 @dataclass(frozen=True)
 class Binding:
-    """What a generator sees of the world it joined: the particle fields, the particle count, the
-    positions (for defaults taken at add time) and the hook to call before its forces change (it
-    checks that the world is alive and drops the integrators' caches)."""
+    """What a generator sees of the world it joined: the particle fields, the particle count and
+    the positions (for defaults taken at add time). Nothing goes back up: the world learns of a
+    parameter change from the generator's :attr:`~ForceGenerator.revision`."""
 
     state: ParticleState
     count: Callable[[], int]
     positions: Callable[[], np.ndarray]
-    before_change: Callable[[], None]
 
 
 @lru_cache(maxsize=None)
@@ -258,8 +261,16 @@ class ForceGenerator:
         return [memory.Array(a.name, arena.element_type(a.kind, dim, real), a.lead + (lengths[pool],) + a.trail)
                 for pool, arrays in self.POOLS.items() for a in arrays]
 
+    def layout(self, slots: int, dim: int, real) -> tuple[list, list]:
+        """The store runs and arrays (``arena.require``'s arguments) that binding to a world of
+        ``slots`` particle rows would take, without taking them."""
+        return ([(generator_store(type(self), dim, real), self.lengths_in(slots, dim, real))],
+                self.declared(slots, dim, real))
+
     def _upload(self) -> None:
-        raise NotImplementedError
+        """Fill this instance's rows (at ``bind``, and when a parameter without ``array`` or ``write``
+        changes): here its parameters' arrays; a class with other arrays writes them, then calls this."""
+        self._write_parameters()
 
     def base(self, pool: str) -> int:
         """The first row of this instance's run of ``pool`` (bound generators only)."""
@@ -334,18 +345,44 @@ class ForceGenerator:
         """The row of this instance's per-instance values (its ``"instance"`` pool, one row)."""
         return d.header[d.header_at[d.w] + ti.static(self._columns["instance"])]
 
-    def _set(self, slot: str, value, write: Callable[["ForceGenerator"], None] | None = None) -> None:
-        """Store a checked parameter: before binding only the NumPy copy changes; after, the world
-        is told first (Verlet/leapfrog caches depend on the forces) and the arrays are rewritten by
-        ``write(self)`` (by default ``_upload``)."""
-        if self._binding is not None:
-            self._binding.before_change()
-        setattr(self, slot, value)
-        if self._binding is not None:
-            if write is None:
-                self._upload()
+    #: How many parameter writes this generator has had since it was made: the world compares it
+    #: before its next tick and drops its integrator's caches when it moved (``World._forces_revision``).
+    revision = 0
+
+    def _set(self, param: Parameter, value) -> None:
+        """Store a checked parameter: before binding only the NumPy copy changes; after, the
+        generator's fields are rewritten as the parameter says, and ``revision`` moves."""
+        bound = self._binding is not None
+        if bound and (self._runs is None or not self._state.alive):
+            raise RuntimeError(f"the world of this {type(self).__name__} is closed (or tq.init() was called again)")
+        setattr(self, param.slot, value)
+        if bound:
+            if param.array is not None:
+                self.write_array(param.array, value)
+            elif param.write is not None:
+                param.write(self)
             else:
-                write(self)
+                self._upload()
+            self.revision += 1
+
+    def write_array(self, name: str, values) -> None:
+        """Fill array ``name`` from a parameter's value, laid out by its pool: one value per id
+        into the world's particle rows (``"particles"``), the instance's one row (``"instance"``),
+        or one row per entry (any other pool)."""
+        pool, _ = self._find(name)
+        if pool == "particles":
+            values = self._per_particle(values)
+        elif pool == "instance":
+            values = np.asarray(values)[None]
+        self._write(name, values)
+
+    def _write_parameters(self) -> None:
+        """Fill the array of every parameter declared with ``array`` from its value (an ``_upload``
+        calls this for its share of the registry)."""
+        for name in self.parameters():
+            param = getattr(type(self), name)
+            if param.array is not None:
+                self.write_array(param.array, getattr(self, param.slot))
 
     def _per_particle(self, values: np.ndarray) -> np.ndarray:
         """A run of the world's particle rows holding ``values`` at this generator's ids, zero elsewhere."""

@@ -21,8 +21,8 @@ class Drag(ForceGenerator):
     #: Per-particle coefficients (zero for particles outside the registry): a gather needs no lookup.
     POOLS = {"particles": (Array("k1"), Array("k2"))}
     snapshot_fields = (("ids", "ids"), ("k1", "array"), ("k2", "array"))
-    k1 = Parameter(per_item(), doc="Linear drag coefficients (N s/m), one per id.")
-    k2 = Parameter(per_item(), doc="Quadratic drag coefficients (N s^2/m^2), one per id.")
+    k1 = Parameter(per_item(), doc="Linear drag coefficients (N s/m), one per id.", array="k1")
+    k2 = Parameter(per_item(), doc="Quadratic drag coefficients (N s^2/m^2), one per id.", array="k2")
 
     def __init__(self, ids, k1=0.0, k2=0.0):
         super().__init__()
@@ -36,9 +36,6 @@ class Drag(ForceGenerator):
     def lengths(self, slots):
         return {"particles": slots}
 
-    def _upload(self):
-        self._write("k1", self._per_particle(self._k1))
-        self._write("k2", self._per_particle(self._k2))
 
     def max_damping_rate(self, inv_mass: np.ndarray) -> float:
         return float((self._k1 * inv_mass[self._ids]).max()) if self.size else 0.0

@@ -31,12 +31,8 @@ class CoulombLaw(ForceGenerator):
     #: ``member[row(i)]`` = 1 for the particles of ``ids`` (a gather tests it without a lookup).
     MEMBERS = (Array("member", "int"),)
 
-    def _write_law(self):
-        self._write("k", [self._k])
-        self._write("eps", [self._eps])
-
-    k = Parameter(real(0.0), _write_law, "Magnetism constant (N m^2/C^2), >= 0.")
-    eps = Parameter(real(0.0), _write_law, "Softening (m^2), >= 0.")
+    k = Parameter(real(0.0), doc="Magnetism constant (N m^2/C^2), >= 0.", array="k")
+    eps = Parameter(real(0.0), doc="Softening (m^2), >= 0.", array="eps")
 
     def _upload_members(self):
         self._write("member", self._per_particle(np.ones(self.size)))
@@ -144,7 +140,7 @@ class Magnetism(CoulombLaw, CoulombTree):
         self._write("first", [self._state.first + max(self._first, 0)])
         for name in LANE_AXES + ("lane_q",):
             self._write(name, [])  # the padding: charge 0 at the origin (prepare fills the rest)
-        self._write_law()
+        self._write_parameters()
         self._upload_tree()
 
     @ti.func
@@ -355,12 +351,8 @@ class FixedMagnetism(CoulombLaw):
     POOLS = {"particles": CoulombLaw.MEMBERS,
              "instance": (Array("position", "vector"), Array("charge")) + CoulombLaw.LAW}
 
-    def _write_point(self):
-        self._write("position", self._position[None])
-        self._write("charge", [self._charge])
-
-    position = Parameter(same_shape, _write_point, "Position (dim,) of the fixed charge, m.")
-    charge = Parameter(real(), _write_point, "The fixed charge (C); 0 switches the force off.")
+    position = Parameter(same_shape, doc="Position (dim,) of the fixed charge, m.", array="position")
+    charge = Parameter(real(), doc="The fixed charge (C); 0 switches the force off.", array="charge")
 
     def __init__(self, ids, position, charge=1.0, k=1.0, eps=1e-3):
         super().__init__()
@@ -383,8 +375,7 @@ class FixedMagnetism(CoulombLaw):
 
     def _upload(self):
         self._upload_members()
-        self._write_point()
-        self._write_law()
+        self._write_parameters()
 
     @ti.func
     def force(self, d: ti.template(), i, xi, vi, s):

@@ -20,12 +20,8 @@ class SpringLaw(ForceGenerator):
     #: How many ends gather each spring: 2 when both ends do, each then taking half its energy.
     ENDS_GATHERED = 1
 
-    def _write_law(self):
-        self._write("stiffness", self._stiffness)
-        self._write("rest", self._rest_length)
-
-    stiffness = Parameter(per_item(), _write_law, "Spring constants (N/m), one per spring.")
-    rest_length = Parameter(per_item(), _write_law, "Rest lengths (m), one per spring.")
+    stiffness = Parameter(per_item(), doc="Spring constants (N/m), one per spring.", array="stiffness")
+    rest_length = Parameter(per_item(), doc="Rest lengths (m), one per spring.", array="rest")
 
     def _stiffest(self, ends: np.ndarray, inv_mass: np.ndarray) -> float:
         """4 k w over the springs and their particles ``ends``: a particle between springs feels up
@@ -214,7 +210,7 @@ class Spring(SpringLaw):
         self._write("signed_spring", np.concatenate([springs, -1 - springs])[order])
         self._write("first", first + a)
         self._write("second", first + b)
-        self._write_law()
+        self._write_parameters()
 
     def entries(self):
         return 2 * self.size  # each spring is gathered from both ends
@@ -319,11 +315,8 @@ class FixedSpring(SpringLaw):
     POOLS = {"springs": SpringLaw.LAW + (Array("anchor", "vector"), Array("particle", "int"), Array("entry", "int")),
              "particles": (Array("offsets", "int"),)}
 
-    def _write_anchors(self):
-        self._write("anchor", self._anchors)
-
     ids = Parameter(_same_length_ids, doc="Particle ids of the springs (a copy; may repeat).")
-    anchors = Parameter(same_shape, _write_anchors, "Fixed points (M, dim), m.")
+    anchors = Parameter(same_shape, doc="Fixed points (M, dim), m.", array="anchor")
 
     def __init__(self, ids, anchors, stiffness=1.0, rest_length=0.0):
         super().__init__()
@@ -350,8 +343,7 @@ class FixedSpring(SpringLaw):
         self._write("offsets", springs + offsets)
         self._write("entry", springs + order)
         self._write("particle", self._state.first + self._ids)
-        self._write_anchors()
-        self._write_law()
+        self._write_parameters()
 
     def max_frequency_squared(self, inv_mass):
         return self._stiffest(self._ids, inv_mass)

@@ -38,14 +38,13 @@ from .stages import SegmentTrace, StageCode, Stages
 @dataclass(frozen=True)
 class StepContext:
     """What a batch of ticks needs, built once per batch: the particle count ``n``, the tick ``dt``
-    (s), the damping factor ``damp = damping ** dt`` applied to v after each tick, the ticks run
-    before the batch, and the world's implicit solver (settings and statistics; only ``implicit_euler`` uses it)."""
+    (s), the damping factor ``damp = damping ** dt`` applied to v after each tick and the ticks run
+    before the batch."""
 
     n: int
     dt: float
     damp: float
     tick: int = 0  #: ticks run before this batch
-    solver: object = None
 
 
 @dataclass(frozen=True)
@@ -122,6 +121,20 @@ class Integrator:
     def check_generators(cls, generators) -> None:
         """Raise ValueError if this integrator cannot run a world of ``generators`` (checked before
         any kernel runs: at a switch, at ``World.add``); every explicit integrator runs any."""
+
+    @classmethod
+    def layout(cls, slots: int, dim: int, real) -> tuple[list, list]:
+        """The store runs and arrays (``arena.require``'s arguments) this integrator takes in a world
+        of ``slots`` particle rows, declared without taking them: its scratch (none here)."""
+        return [], []
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the stores' rows this integrator holds (its scratch, once taken)."""
+        return 0
+
+    def destroy(self) -> None:
+        """Give the scratch rows back (the world is closed)."""
 
     # -- ticks ---------------------------------------------------------------------------------
     @ti.func

@@ -41,10 +41,11 @@ scalar reduction ``total[None] += a[i]`` in a parallel loop is not: on the CPU b
 the same bits in repeated runs at one thread count but different bits with 1, 2 and 4 threads,
 since each thread's partial sum covers a different range.)
 
-The solver's settings, last-tick statistics and scratch arrays live on the world
-(``World.solver``, an :class:`ImplicitSolver`), so they survive switching integrators; the arrays
-are allocated on the first implicit tick and dropped by ``World.close()``. The kernels are compiled
-once per structure (``cg_kernels``), like the tick kernels.
+The solver (settings, last-tick statistics, scratch runs, multigrid hierarchy) belongs to the
+``implicit_euler`` integrator (``ImplicitEuler.solver``; ``World.solver`` is a view of it), which the
+world keeps across integrator switches; the scratch is taken on the first implicit tick and given
+back by ``World.close()``. The kernels are compiled once per structure (``cg_kernels``), like the
+tick kernels.
 """
 
 import math
@@ -73,7 +74,8 @@ CG_SERIAL_MAX = 65536
 
 
 class ImplicitSolver:
-    """Settings, statistics and scratch arrays of one world's implicit solve (``World.solver``).
+    """Settings, statistics and scratch of one world's implicit solve (``ImplicitEuler.solver``,
+    seen as ``World.solver``).
 
     tolerance: relative residual ``|b - A dv| / |b|`` at which CG stops, in (0, 1).
     max_iterations: cap on CG iterations per tick, >= 1. on_failure: what a tick that hits the cap
@@ -107,10 +109,7 @@ class ImplicitSolver:
 
     @tolerance.setter
     def tolerance(self, value: float) -> None:
-        tol = _checks.scalar(value, "tolerance")
-        if not 0.0 < tol < 1.0:
-            raise ValueError(f"tolerance must be in (0, 1), got {tol}")
-        self._tolerance = tol
+        self._tolerance = _checks.scalar(value, "tolerance", 0.0, 1.0, low_open=True, high_open=True)
 
     @property
     def max_iterations(self) -> int:

@@ -1,18 +1,31 @@
-"""Implicit (linearised backward) Euler, springs implicit (the solve is in ``cg``)."""
+"""Implicit (linearised backward) Euler, springs implicit: the scheme and the solver it owns."""
 import math
 
+import taichi as ti
+
 from .base import Integrator, StepFailure
+from .cg import ImplicitSolver
+from .cg_kernels import scratch_layout, scratch_lengths, scratch_store
 
 
+# data_oriented like every integrator: Taichi's wrapper on the base class would otherwise resolve
+# the properties this class overrides (``nbytes``) to the base class's.
+@ti.data_oriented
 class ImplicitEuler(Integrator):
-    """Linearised backward Euler (Baraff-Witkin) with springs implicit, solved matrix-free by CG;
-    settings and statistics in ``World.solver`` (see :mod:`taichi_quantum.integrators.cg`).
+    """Linearised backward Euler (Baraff-Witkin) with springs implicit, solved matrix-free by CG.
+
+    The scheme owns its solve: :attr:`solver` (:class:`~taichi_quantum.integrators.cg.ImplicitSolver`)
+    holds the settings, the last tick's statistics, the CG scratch and the multigrid hierarchy;
+    ``World.solver`` is a view of it, and the world keeps this instance across switches.
 
     R(w) = 1 / (1 - w): |lambda| = 1/sqrt(1 + z^2) < 1, stable (and damping) for every step.
     The CG iterations and their convergence test run on the device: a serial world runs a whole
     ``run()`` of implicit ticks in one launch (see :mod:`~taichi_quantum.integrators.cg_kernels`)."""
 
     name, order, force_evals, implicit, stability_limit = "implicit_euler", 1, 1, True, float("inf")
+
+    def __init__(self):
+        self.solver = ImplicitSolver()
 
     @classmethod
     def stability_function(cls, w):
@@ -32,6 +45,18 @@ class ImplicitEuler(Integrator):
                                  "('jacobian' with its Jacobian functions, or 'explicit' for a force the step may "
                                  "take explicitly); choose an explicit integrator or declare it")
 
+    @classmethod
+    def layout(cls, slots, dim, real):
+        """The CG scratch (``cg_kernels.POOLS``), taken at the first implicit tick."""
+        return [(scratch_store(dim, real), scratch_lengths(slots))], scratch_layout(slots, dim, real)
+
+    @property
+    def nbytes(self):
+        return self.solver.nbytes
+
+    def destroy(self):
+        self.solver.destroy()
+
     def advance(self, st, ctx, ticks):
-        done, error = ctx.solver.solve(st, ctx, ticks)
+        done, error = self.solver.solve(st, ctx, ticks)
         return None if done == ticks and error is None else StepFailure(done, error)
