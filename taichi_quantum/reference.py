@@ -148,6 +148,11 @@ class Reference:
         x, v = INTEGRATORS[self.integrator](self, self.x, self.v, dt)
         self.x, self.v = x, self.damping ** dt * v
 
+    def forces_changed(self) -> None:
+        """The forces changed between ticks (a generator's parameter): the cached acceleration is
+        stale, and leapfrog's leading velocity is brought back to x's time with the old one."""
+        self.v, self._lead, self._a = self.velocities(), 0.0, None
+
     def velocities(self) -> np.ndarray:
         """Velocities at the time of ``x`` (leapfrog's lead removed)."""
         return self.v - self._lead * self._a if self._lead else self.v

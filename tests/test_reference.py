@@ -50,6 +50,29 @@ def test_random_world_matches_reference(worlds, integrator, dim):
         assert e[key] == pytest.approx(e_ref[key], rel=1e-12, abs=1e-12)
 
 
+@pytest.mark.parametrize("integrator", ["verlet", "leapfrog", "forest_ruth"])
+def test_a_parameter_written_between_ticks_acts_from_the_next_tick(make_world, rng, integrator):
+    """The integrators that cache an acceleration (and leapfrog its velocity lead) drop it when a
+    generator's parameter is written, as the oracle does at the write: the world hears of it through
+    the generator's revision before its next tick."""
+    world = random_world(make_world, rng, integrator)
+    ref = Reference.from_world(world)
+    drag, springs, anchors = world.generators[:3]
+    for k in range(30):
+        if k == 10:
+            springs.stiffness = 3 * springs.stiffness
+            ref.forces_changed()
+        if k == 20:
+            anchors.anchors = anchors.anchors + 0.25
+            drag.k1 = 2 * drag.k1
+            ref.forces_changed()
+        world.tick(2e-3)
+        ref.tick(2e-3)
+    scale = 1 + np.abs(ref.x).max()
+    assert np.abs(world.positions() - ref.x).max() < 1e-12 * scale
+    assert np.abs(world.velocities() - ref.velocities()).max() < 1e-12 * scale
+
+
 def test_single_generator_forces_match_reference(make_world, rng):
     """Each generator alone: the acceleration the engine integrates is the reference force / m."""
     n = 8

@@ -167,6 +167,22 @@ def test_closed_and_stale_worlds_refuse_to_work():
         other.positions()
 
 
+def test_the_generators_of_a_closed_world_refuse_parameter_writes(make_world):
+    world = make_world(capacity=2)
+    world.add_particles(np.array([[0.0, 0.0], [1.0, 0.0]]))
+    spring = world.add(tq.Spring([[0, 1]], stiffness=1.0))
+    spring.stiffness = 2.0
+    world.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        spring.stiffness = 3.0
+    assert spring.stiffness == 2.0
+
+
+def test_a_parameter_fills_one_array_or_runs_one_write():
+    with pytest.raises(TypeError, match="write or array"):
+        tq.Parameter(lambda gen, value, name: value, lambda gen: None, array="k")
+
+
 def test_world_before_init_is_refused():
     code = ("import taichi_quantum as tq\n"
             "try:\n    tq.World()\nexcept RuntimeError as e:\n    print('refused:', e)\n")
