@@ -15,12 +15,31 @@ check and write (``World.integrator``, ``World.gravity``).
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from . import _checks, arena
 from .clock import FixedStepClock
 from .diagnostics import DivergenceMonitor
 from .integrators import INTEGRATORS, REGISTRY, ImplicitEuler, ImplicitSolver, Integrator
+
+
+class PartSetting:
+    """A setting that one of the control's parts (its clock, its monitor) holds: read there, and
+    written there once ``check(value, name)`` passed (``None``: the part checks it itself)."""
+
+    def __init__(self, part: str, check: Callable | None, doc: str):
+        self.part, self.check, self.__doc__ = part, check, doc
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.name = name
+
+    def __get__(self, control, owner=None):
+        return self if control is None else getattr(getattr(control, self.part), self.name)
+
+    def __set__(self, control, value) -> None:
+        setattr(getattr(control, self.part), self.name, value if self.check is None else self.check(value, self.name))
 
 
 def default_gravity(dim: int) -> tuple:
@@ -41,8 +60,8 @@ class Control:
         self._gravity = self.check_gravity(default_gravity(dim) if gravity is None else gravity)
         self._gravity_enabled = _checks.boolean(gravity_enabled, "gravity_enabled")
         self.damping = damping
-        self.clock = FixedStepClock(self._check_delta(delta), _checks.count(max_ticks_per_frame, "max_ticks_per_frame", 1))
-        self.monitor = DivergenceMonitor(_checks.count(check_every, "check_every", 0))
+        self.clock, self.monitor = FixedStepClock(None, 1), DivergenceMonitor(0)
+        self.delta, self.max_ticks_per_frame, self.check_every = delta, max_ticks_per_frame, check_every
 
     # -- the integrator ----------------------------------------------------------------------------
     @property
@@ -119,47 +138,16 @@ class Control:
     def damping(self, value: float) -> None:
         self._damping = _checks.scalar(value, "damping", 0.0, 1.0)
 
-    @staticmethod
-    def _check_delta(delta):
-        return None if delta is None else _checks.step(delta, "delta")
-
-    @property
-    def delta(self) -> float | None:
-        """The fixed tick length (s) of ``simulate`` and ``run``, or ``None`` (one tick per frame)."""
-        return self.clock.delta
-
-    @delta.setter
-    def delta(self, value) -> None:
-        self.clock.delta = self._check_delta(value)
-
-    @property
-    def max_ticks_per_frame(self) -> int:
-        """Cap on ticks per ``simulate`` call; time beyond it is dropped (``dropped_time``)."""
-        return self.clock.max_ticks_per_frame
-
-    @max_ticks_per_frame.setter
-    def max_ticks_per_frame(self, value: int) -> None:
-        self.clock.max_ticks_per_frame = _checks.count(value, "max_ticks_per_frame", 1)
-
-    @property
-    def check_every(self) -> int:
-        """Ticks between divergence checks (0: none)."""
-        return self.monitor.check_every
-
-    @check_every.setter
-    def check_every(self, value: int) -> None:
-        self.monitor.check_every = _checks.count(value, "check_every", 0)
-
-    @property
-    def energy_growth_limit(self) -> float:
-        """How far the energy may grow before ``check_energy`` calls it a blow-up: a particle's
-        kinetic energy above ``energy_growth_limit * energy_reference`` raises. A real number > 1, or
-        ``math.inf`` to switch the energy criterion off (default ``DEFAULT_ENERGY_GROWTH_LIMIT``)."""
-        return self.monitor.energy_growth_limit
-
-    @energy_growth_limit.setter
-    def energy_growth_limit(self, value: float) -> None:
-        self.monitor.energy_growth_limit = value
+    delta = PartSetting("clock", lambda value, name: None if value is None else _checks.step(value, name),
+                        "The fixed tick length (s) of ``simulate`` and ``run``, or ``None`` (one tick per frame).")
+    max_ticks_per_frame = PartSetting("clock", lambda value, name: _checks.count(value, name, 1),
+                                      "Cap on ticks per ``simulate`` call; time beyond it is dropped (``dropped_time``).")
+    check_every = PartSetting("monitor", lambda value, name: _checks.count(value, name, 0),
+                              "Ticks between divergence checks (0: none).")
+    energy_growth_limit = PartSetting(
+        "monitor", None, "How far the energy may grow before ``check_energy`` calls it a blow-up: a particle's "
+        "kinetic energy above ``energy_growth_limit * energy_reference`` raises. A real number > 1, or ``math.inf`` "
+        "to switch the energy criterion off (default ``DEFAULT_ENERGY_GROWTH_LIMIT``).")
 
     @property
     def energy_reference(self) -> float | None:

@@ -38,7 +38,8 @@ def _setting(name: str) -> property:
         world._check_alive()
         setattr(world._control, name, value)
 
-    return property(lambda world: getattr(world._control, name), write if held.fset else None, doc=held.__doc__)
+    read_only = isinstance(held, property) and held.fset is None
+    return property(lambda world: getattr(world._control, name), None if read_only else write, doc=held.__doc__)
 
 
 def _clock_reading(name: str, doc: str) -> property:

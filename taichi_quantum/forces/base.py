@@ -115,6 +115,20 @@ class Parameter:
         gen._set(self, self.check(gen, value, self.name))
 
 
+class Copied:
+    """A registry array a generator was made from, read-only: reading returns a copy (so callers
+    cannot change a registry behind the world's back)."""
+
+    def __init__(self, doc: str):
+        self.__doc__ = doc
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.slot = "_" + name
+
+    def __get__(self, gen, owner=None):
+        return self if gen is None else getattr(gen, self.slot).copy()
+
+
 @dataclass(frozen=True)
 class Binding:
     """What a generator sees of the world it joined: the particle fields, the particle count and
@@ -206,10 +220,7 @@ class ForceGenerator:
         """Number of registry entries (particles, springs): the length of per-entry parameters."""
         return len(self._ids)
 
-    @property
-    def ids(self) -> np.ndarray:
-        """Particle ids this generator acts on (a copy)."""
-        return self._ids.copy()
+    ids = Copied("Particle ids this generator acts on (a copy).")
 
     # -- binding (called by World.add) ---------------------------------------------------------
     def check_binding(self, count: int, dim: int) -> None:

@@ -6,7 +6,7 @@ import taichi as ti
 
 from .. import _checks
 from ..arena import Array
-from .base import ForceGenerator, Parameter, incidence, per_item, same_shape
+from .base import Copied, ForceGenerator, Parameter, incidence, per_item, same_shape
 
 
 class SpringLaw(ForceGenerator):
@@ -185,9 +185,7 @@ class Spring(SpringLaw):
     def size(self) -> int:
         return len(self._pairs)
 
-    @property
-    def pairs(self) -> np.ndarray:
-        return self._pairs.copy()
+    pairs = Copied("The springs' particle pairs (M, 2) (a copy).")
 
     def bind(self, binding):
         if self._rest_length is None:
