@@ -2,14 +2,19 @@
 
 :class:`Registry` is the part of :class:`~taichi_quantum.World` that holds the generators in the
 order they were added, the :class:`~taichi_quantum.integrators.Stages` built for them (again when a
-field store they read has grown) and the generators' parameter revisions the integrator's caches
-were made under. A parameter write changes only its generator (``ForceGenerator.revision``); the
-world asks :meth:`Registry.behind` before it uses the caches, so nothing calls back up into it.
+field store they read has grown) and the count of parameter writes the integrator's caches were
+made under. A parameter write changes its generator's fields and counts itself in the registry's
+``Revisions`` (data the generators share through their ``Binding``); the world asks
+:meth:`Registry.behind` before it uses the caches, so nothing calls back up into it.
 """
 from __future__ import annotations
 
 from . import arena
-from .forces import Binding, ForceGenerator
+from typing import Callable
+
+import numpy as np
+
+from .forces import Binding, ForceGenerator, Revisions
 from .integrators import Integrator, Stages
 from .state import ParticleState
 
@@ -21,6 +26,7 @@ class Registry:
         self._state = state
         self.generators: list[ForceGenerator] = []
         self._stages: Stages | None = None
+        self.revisions = Revisions()
         self._seen = 0
 
     @property
@@ -43,25 +49,21 @@ class Registry:
         arena.require(*generator.layout(state.slots, state.dim, state.real),
                       f"generator ({type(generator).__name__} of {generator.size:,} entries)")
 
-    def add(self, generator: ForceGenerator, binding: Binding) -> None:
-        """Bind ``generator`` (passed by :meth:`check`) and append it; the stages are built again
-        at their next use."""
-        generator.bind(binding)
+    def add(self, generator: ForceGenerator, count: Callable[[], int], positions: Callable[[], np.ndarray]) -> None:
+        """Bind ``generator`` (passed by :meth:`check`) to the world of ``count`` particles at
+        ``positions`` and append it; the stages are built again at their next use."""
+        generator.bind(Binding(self._state, count, positions, self.revisions))
         self.generators.append(generator)
         self._stages = None
         self.seen()
 
     def behind(self) -> bool:
         """True when a generator's parameters were written since :meth:`seen`."""
-        return self._revision() != self._seen
+        return self.revisions.count != self._seen
 
     def seen(self) -> None:
         """The integrator's caches are now those of the generators' current parameters."""
-        self._seen = self._revision()
-
-    def _revision(self) -> int:
-        # each generator's count only grows, so the sum moves whenever one does
-        return sum(gen.revision for gen in self.generators)
+        self._seen = self.revisions.count
 
     @property
     def nbytes(self) -> int:

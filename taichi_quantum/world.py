@@ -21,7 +21,7 @@ import numpy as np
 from . import _checks, arena
 from .control import Control
 from .diagnostics import exact_sum, implicit_blow_up, likely_cause
-from .forces import Binding, ForceGenerator
+from .forces import ForceGenerator
 from .integrators import INTEGRATORS, REGISTRY, ImplicitSolver, StepContext, Stages
 from .particles import Particles
 from .registry import Registry
@@ -336,7 +336,7 @@ class World:
         self._check_alive()
         self._registry.check(generator, self.count, self._control.scheme)
         self._before_change()
-        self._registry.add(generator, Binding(self._state, lambda: self.count, self.positions))
+        self._registry.add(generator, lambda: self.count, self.positions)
         self._control.monitor.forget_reference()
         return generator
 

@@ -54,7 +54,7 @@ def test_random_world_matches_reference(worlds, integrator, dim):
 def test_a_parameter_written_between_ticks_acts_from_the_next_tick(make_world, rng, integrator):
     """The integrators that cache an acceleration (and leapfrog its velocity lead) drop it when a
     generator's parameter is written, as the oracle does at the write: the world hears of it through
-    the generator's revision before its next tick."""
+    its count of parameter writes before its next tick."""
     world = random_world(make_world, rng, integrator)
     ref = Reference.from_world(world)
     drag, springs, anchors = world.generators[:3]

@@ -8,12 +8,12 @@ every-generator world and the fingerprint enumerate it (with each class's ``exam
 generator written outside the package (docs/generators.md) uses the same kit: ``ForceGenerator``,
 ``Parameter`` with its checks (``per_item``, ``real``, ``same_shape``), ``Array`` and ``incidence``."""
 from ..arena import Array
-from .base import Binding, ForceGenerator, Parameter, incidence, per_item, real, same_shape
+from .base import Binding, ForceGenerator, Parameter, Revisions, incidence, per_item, real, same_shape
 from .drag import Drag
 from .magnetism import FixedMagnetism, Magnetism
 from .springs import FixedSpring, Spring
 
 GENERATORS = {cls.__name__: cls for cls in (Drag, Spring, FixedSpring, Magnetism, FixedMagnetism)}
 
-__all__ = ["Array", "Binding", "ForceGenerator", "Parameter", "incidence", "per_item", "real", "same_shape", "Drag",
+__all__ = ["Array", "Binding", "ForceGenerator", "Parameter", "Revisions", "incidence", "per_item", "real", "same_shape", "Drag",
            "Spring", "FixedSpring", "Magnetism", "FixedMagnetism", "GENERATORS"]

@@ -129,15 +129,27 @@ class Copied:
         return self if gen is None else getattr(gen, self.slot).copy()
 
 
+class Revisions:
+    """How many parameter writes a world's generators have had: each write adds one; the world
+    reads the count before its next tick (``Registry.behind``). Data, not a callback: a write never
+    runs the world's code."""
+
+    __slots__ = ("count",)
+
+    def __init__(self):
+        self.count = 0
+
+
 @dataclass(frozen=True)
 class Binding:
-    """What a generator sees of the world it joined: the particle fields, the particle count and
-    the positions (for defaults taken at add time). Nothing goes back up: the world learns of a
-    parameter change from the generator's :attr:`~ForceGenerator.revision`."""
+    """What a generator sees of the world it joined: the particle fields, the particle count, the
+    positions (for defaults taken at add time) and the world's :class:`Revisions`, which a
+    parameter write counts in. Nothing goes back up."""
 
     state: ParticleState
     count: Callable[[], int]
     positions: Callable[[], np.ndarray]
+    revisions: Revisions
 
 
 @lru_cache(maxsize=None)
@@ -283,6 +295,11 @@ class ForceGenerator:
         changes): here its parameters' arrays; a class with other arrays writes them, then calls this."""
         self._write_parameters()
 
+    @property
+    def store(self) -> arena.Store:
+        """Its class's store (bound generators only)."""
+        return self._store
+
     def base(self, pool: str) -> int:
         """The first row of this instance's run of ``pool`` (bound generators only)."""
         return self._runs.bases[pool]
@@ -356,13 +373,10 @@ class ForceGenerator:
         """The row of this instance's per-instance values (its ``"instance"`` pool, one row)."""
         return d.header[d.header_at[d.w] + ti.static(self._columns["instance"])]
 
-    #: How many parameter writes this generator has had since it was made: the world compares it
-    #: before its next tick and drops its integrator's caches when it moved (``World._forces_revision``).
-    revision = 0
-
     def _set(self, param: Parameter, value) -> None:
         """Store a checked parameter: before binding only the NumPy copy changes; after, the
-        generator's fields are rewritten as the parameter says, and ``revision`` moves."""
+        generator's fields are rewritten as the parameter says, and the write is counted in the
+        world's ``Revisions``."""
         bound = self._binding is not None
         if bound and (self._runs is None or not self._state.alive):
             raise RuntimeError(f"the world of this {type(self).__name__} is closed (or tq.init() was called again)")
@@ -374,7 +388,7 @@ class ForceGenerator:
                 param.write(self)
             else:
                 self._upload()
-            self.revision += 1
+            self._binding.revisions.count += 1
 
     def write_array(self, name: str, values) -> None:
         """Fill array ``name`` from a parameter's value, laid out by its pool: one value per id

@@ -91,10 +91,15 @@ class Stages:
         self.w = state.world
         self.serial, self.fused = self.code.serial, self.code.fused
         self.velocity_dependent = self.code.velocity_dependent
+        # what stale() compares: the stores the code reads and their versions now
+        self._stores = (state.store,) + tuple(gen.store for gen in generators)
+        self._versions = tuple(store.version for store in self._stores)
 
     def stale(self) -> bool:
-        """Whether a store this code reads has grown since (its kernels read the old fields)."""
-        return structure_key(self.state, self.generators, self.serial) != self.key
+        """Whether a store this code reads has grown since (its kernels read the old fields): the
+        one part of the structure key that changes while the world lives (asked at every tick, so
+        it compares the versions, not the key)."""
+        return any(store.version != version for store, version in zip(self._stores, self._versions))
 
     # -- helper kernels outside the tick ----------------------------------------------------------
     def fill_accelerations(self, n: int) -> None:
