@@ -5,13 +5,9 @@ middle button pans, shift and the right button zoom, v resets; the 3-D fountain 
 on the ground, the cloth is grabbed through the pick ray; a resized window refits the camera and
 keeps drawing. The frames are counted from the log, never timed.
 """
-import csv
 import math
 import os
-import select
 import shutil
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -21,85 +17,26 @@ from PIL import Image
 from scenes.camera import Camera
 from scenes.charges import Charges
 from scenes.springs import Springs3D
+from windows import Window, renderer_or_skip
 
 pytestmark = [pytest.mark.gui,
               pytest.mark.skipif(not (shutil.which("Xvfb") and shutil.which("xdotool")),
                                  reason="needs Xvfb and xdotool (apt-get install xvfb xdotool)")]
 
-W, H = 480, 360
-TITLES = {"fountain": "Fountain", "charges": "Charges", "springs": "Spring"}
+W, H = 480, 360  # the window size the tests' pixels are chosen for
 
 
-@pytest.fixture(scope="module")
-def display():
-    """A private Xvfb display (``-displayfd``: Xvfb picks a free number, so workers never collide)."""
-    read_end, write_end = os.pipe()
-    proc = subprocess.Popen(["Xvfb", "-displayfd", str(write_end), "-screen", "0", "1280x900x24", "-nolisten", "tcp"],
-                            pass_fds=(write_end,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    os.close(write_end)
-    number = b""
-    deadline = time.time() + 10
-    with os.fdopen(read_end, "rb", buffering=0) as pipe:
-        while not number.endswith(b"\n") and time.time() < deadline and proc.poll() is None:
-            if select.select([pipe], [], [], 0.2)[0]:
-                chunk = pipe.read(16)
-                if not chunk:
-                    break
-                number += chunk
-    if not number.strip().isdigit():
-        proc.kill()
-        pytest.fail(f"Xvfb did not start (exit status {proc.poll()})")
-    yield f":{int(number)}"
-    proc.terminate()
-    proc.wait(timeout=10)
-
-
-class Window:
-    """A 3-D scene in a real window, with its stats log and its X window id."""
+class Window3D(Window):
+    """A 3-D scene in a real window: GGUI's (without Vulkan the test is skipped)."""
 
     def __init__(self, display, tmp_path, scene, *argv):
-        self.env = dict(os.environ, DISPLAY=display, PYTHONPATH=os.getcwd())
-        self.env.pop("TQ_RENDERER", None)
-        self.log = tmp_path / f"{scene}.csv"
-        self.output = tmp_path / f"{scene}.out"
-        self.proc = subprocess.Popen([sys.executable, "-m", f"scenes.{scene}", "--dim", "3", "--size", f"{W}x{H}",
-                                      "--log", str(self.log), "--frames", "100000", "--out", str(tmp_path), *argv],
-                                     env=self.env, stdout=open(self.output, "w"), stderr=subprocess.STDOUT)
-        self.wait_rows(3, timeout=180)
-        if "GGUI unavailable" in self.output.read_text():
-            self.quit()
-            pytest.skip("GGUI needs Vulkan (apt-get install mesa-vulkan-drivers)")
-        self.id = self.xdotool("search", "--name", TITLES[scene]).split()[0]
+        super().__init__(display, tmp_path, scene, "--dim", "3", *argv, size=(W, H))
+        renderer_or_skip(self, "ggui")
 
-    def xdotool(self, *args) -> str:
-        return subprocess.run(["xdotool", *args], env=self.env, capture_output=True, text=True, timeout=20).stdout
-
-    def rows(self) -> list:
-        with open(self.log) as fh:
-            return list(csv.DictReader(fh))
-
-    def wait_rows(self, n: int, timeout: float = 60) -> list:
-        deadline = time.time() + timeout
-        while time.time() < deadline:
-            if self.proc.poll() is not None:
-                pytest.fail(f"the scene exited early:\n{self.output.read_text()}")
-            if self.log.exists():
-                rows = self.rows()
-                if len(rows) >= n:
-                    return rows
-            time.sleep(0.05)
-        pytest.fail(f"no {n} frames within {timeout} s:\n{self.output.read_text()}")
-
-    def settle(self, frames: int = 4) -> dict:
-        """The last row after at least ``frames`` more frames (input reaches the next frame)."""
-        return self.wait_rows(len(self.rows()) + frames)[-1]
-
-    def key(self, name: str) -> dict:
-        self.xdotool("key", "--window", self.id, name)
+    def tap(self, name: str) -> dict:
+        """Press the key ``name``; the row after it."""
+        self.key(name)
         return self.settle()
-
-    def move(self, x: int, y: int) -> None:
-        self.xdotool("mousemove", "--window", self.id, str(x), str(y))
 
     def drag(self, button: int, start, end, steps: int = 6, shift: bool = False) -> dict:
         """Press ``button`` at ``start``, move to ``end`` over a few frames, release."""
@@ -117,40 +54,32 @@ class Window:
             self.xdotool("keyup", "--window", self.id, "shift")
         return self.settle()
 
-    def quit(self) -> int:
-        self.xdotool("key", "--window", self.id, "Escape") if getattr(self, "id", None) else self.proc.terminate()
-        try:
-            return self.proc.wait(timeout=30)
-        finally:
-            if self.proc.poll() is None:
-                self.proc.kill()
-
 
 def cam(row) -> dict:
     return {k: float(row[f"cam_{k}"]) for k in ("yaw", "pitch", "distance", "target_x", "target_y", "target_z")}
 
 
 def test_every_camera_key_moves_the_camera(display, tmp_path):
-    win = Window(display, tmp_path, "charges", "--particles", "300", "--no-hud")
+    win = Window3D(display, tmp_path, "charges", "--particles", "300", "--no-hud")
     try:
         home = cam(win.settle())
         step = math.radians(10)
         turns = {"a": ("yaw", -step), "d": ("yaw", step), "q": ("pitch", -step), "e": ("pitch", step)}
         for key, (what, by) in turns.items():
             before = cam(win.settle(1))
-            after = cam(win.key(key))
+            after = cam(win.tap(key))
             change = (after[what] - before[what] + math.pi) % (2 * math.pi) - math.pi if what == "yaw" else \
                 after[what] - before[what]
             assert change == pytest.approx(by, abs=1e-5), key
         for key, factor in (("t", 1 / 1.25), ("y", 1.25)):
             before = cam(win.settle(1))
-            assert cam(win.key(key))["distance"] == pytest.approx(before["distance"] * factor, rel=1e-5), key
+            assert cam(win.tap(key))["distance"] == pytest.approx(before["distance"] * factor, rel=1e-5), key
         for key in ("j", "l", "k", "o"):
             before = cam(win.settle(1))
-            after = cam(win.key(key))
+            after = cam(win.tap(key))
             moved = math.dist([before[f"target_{c}"] for c in "xyz"], [after[f"target_{c}"] for c in "xyz"])
             assert moved > 0.01 and after["yaw"] == before["yaw"], key  # a pan moves the target only
-        reset = cam(win.key("v"))
+        reset = cam(win.tap("v"))
         assert reset == pytest.approx(home)
         assert float(win.settle()["pointer_charge"]) == 0.0  # none of the camera keys is the scene's
     finally:
@@ -158,7 +87,7 @@ def test_every_camera_key_moves_the_camera(display, tmp_path):
 
 
 def test_mouse_orbits_pans_zooms_and_right_click_charges(display, tmp_path):
-    win = Window(display, tmp_path, "charges", "--particles", "300", "--no-hud")
+    win = Window3D(display, tmp_path, "charges", "--particles", "300", "--no-hud")
     try:
         home = cam(win.settle())
         orbit = cam(win.drag(3, (200, 180), (300, 150)))
@@ -181,14 +110,14 @@ def test_mouse_orbits_pans_zooms_and_right_click_charges(display, tmp_path):
 
 
 def test_fountain_follows_the_pointer_on_the_ground_and_the_window_resizes(display, tmp_path):
-    win = Window(display, tmp_path, "fountain", "--particles", "20000", "--no-hud")
+    win = Window3D(display, tmp_path, "fountain", "--particles", "20000", "--no-hud")
     try:
         xs = []
         for x in (140, 340):
             win.move(x, 250)
             xs.append(float(win.settle(6)["pointer_x"]))
         assert xs[1] > xs[0] + 0.3  # right on the screen is right on the ground (camera's right: +x at yaw ~30)
-        assert win.key("c")["colour"] == "speed"
+        assert win.tap("c")["colour"] == "speed"
         before = int(win.settle()["frame"])
         win.xdotool("windowsize", win.id, "640", "400")
         deadline = time.time() + 30
@@ -196,7 +125,7 @@ def test_fountain_follows_the_pointer_on_the_ground_and_the_window_resizes(displ
             time.sleep(0.1)
         rows = win.wait_rows(len(win.rows()) + 10)
         assert int(rows[-1]["frame"]) >= before + 10  # still drawing after the resize
-        win.key("p")  # a screenshot of the resized window
+        win.tap("p")  # a screenshot of the resized window
         pngs = sorted(p for p in os.listdir(tmp_path) if p.startswith("fountain_screenshot"))
         assert pngs, win.output.read_text()
         img = Image.open(tmp_path / pngs[-1])
@@ -207,7 +136,7 @@ def test_fountain_follows_the_pointer_on_the_ground_and_the_window_resizes(displ
 
 
 def test_cloth_grabbed_through_the_pick_ray_follows_the_mouse(display, tmp_path):
-    win = Window(display, tmp_path, "springs", "--particles", "400", "--no-hud")
+    win = Window3D(display, tmp_path, "springs", "--particles", "400", "--no-hud")
     try:
         win.settle(60)  # the cloth falls and hangs from its pins along the back edge (z = -1.2 m)
         row = win.settle(2)

@@ -59,7 +59,7 @@ class Window:
     conditions apply: its particle count replaces the test's ``--particles`` unless ``count``
     (the count is what the test is about), its tick length is added unless the test gives one."""
 
-    def __init__(self, display: Display, tmp_path, scene, *argv, count: bool = False):
+    def __init__(self, display: Display, tmp_path, scene, *argv, count: bool = False, size: tuple = (W, H)):
         self.env = dict(os.environ, DISPLAY=display.name, PYTHONPATH=os.getcwd())
         self.env.pop("TQ_RENDERER", None)
         self.log = tmp_path / f"{scene}.csv"
@@ -69,7 +69,7 @@ class Window:
             argv[argv.index("--particles") + 1] = str(display.particles)
         if display.delta is not None and "--delta" not in argv:
             argv += ["--delta", repr(display.delta)]
-        self.proc = subprocess.Popen([sys.executable, "-m", f"scenes.{scene}", "--size", f"{W}x{H}",
+        self.proc = subprocess.Popen([sys.executable, "-m", f"scenes.{scene}", "--size", f"{size[0]}x{size[1]}",
                                       "--log", str(self.log), "--frames", "20000", "--out", str(tmp_path), *argv],
                                      env=self.env, stdout=open(self.output, "w"), stderr=subprocess.STDOUT)
         self.wait_rows(3, timeout=120)
