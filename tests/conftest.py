@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 import taichi_quantum as tq
+from offscreen import Run
+from scenes import render
 from windows import Display, xvfb
 
 
@@ -39,6 +41,32 @@ def display(window_conditions) -> Display:
     """A private Xvfb display for the test module, with the window tests' conditions."""
     with xvfb() as name:
         yield Display(name, **window_conditions)
+
+
+@pytest.fixture(scope="session")
+def ggui_available() -> bool:
+    """Whether GGUI starts here (probed once, inside the session's Taichi runtime)."""
+    try:
+        render.GGUIRenderer("probe", (64, 64), offscreen=True).close()
+        return True
+    except Exception:  # no Vulkan: GGUI cannot start
+        return False
+
+
+@pytest.fixture
+def offscreen(tmp_path):
+    """Factory for off-screen scene runs (tests/offscreen.py's ``Run``, by default into
+    ``tmp_path``), closed after the test."""
+    runs = []
+
+    def factory(scene_cls, *argv, out=None, **kw):
+        run = Run(scene_cls, out or tmp_path, *argv, **kw)
+        runs.append(run)
+        return run
+
+    yield factory
+    for run in runs:
+        run.close()
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -6,7 +6,6 @@ the soak's progress (a bar on a terminal, plain lines elsewhere).
 Scenes run inside the test session's Taichi runtime (cpu, f64) with small particle counts and
 images, a few frames each; GGUI needs Vulkan (software Vulkan in CI), the fallback needs nothing.
 """
-import csv
 import io
 import json
 import os
@@ -25,61 +24,11 @@ from scenes.charges import Charges
 from scenes.fountain import Fountain
 from scenes.input import InputState, ScriptedInput, check_script
 from scenes.springs import Springs
+from offscreen import H, W, load
 
 SCENES = {"fountain": Fountain, "charges": Charges, "springs": Springs}
-SMALL = {"fountain": 3000, "charges": 150, "springs": 150}
-SIZE = "200x150"
 GENERATORS = {"fountain": [tq.Drag], "charges": [tq.Magnetism, tq.FixedMagnetism],
               "springs": [tq.Spring, tq.FixedSpring, tq.FixedSpring]}
-
-
-@pytest.fixture(scope="session")
-def ggui_available() -> bool:
-    """Whether GGUI starts here (probed once, inside the session's Taichi runtime)."""
-    try:
-        render.GGUIRenderer("probe", (64, 64), offscreen=True).close()
-        return True
-    except Exception:  # no Vulkan: GGUI cannot start
-        return False
-
-
-class Run:
-    """One off-screen run kept open after its last frame, so the test can compare with the world."""
-
-    def __init__(self, scene_cls, out, *argv, renderer="fallback"):
-        self.args = cli.parse_args(scene_cls, ["--offscreen", "--out", str(out), "--size", SIZE,
-                                               "--particles", str(SMALL[scene_cls.name]),
-                                               "--renderer", renderer, *argv])
-        self.renderer = render.make_renderer(self.args.renderer, scene_cls.title, self.args.size, True)
-        self.scene = scene_cls(cli.options_from(self.args))
-        self.app = app.App(self.scene, self.renderer, self.args, cli.script_from(self.args, scene_cls))
-        self.status = self.app.run()
-        self.summary = app.write_outputs(self.app)
-        with open(os.path.join(out, f"{scene_cls.name}_stats.csv")) as fh:
-            self.rows = list(csv.DictReader(fh))
-
-    def close(self):
-        self.app.close()
-        self.scene.close()
-        self.renderer.close()
-
-
-@pytest.fixture
-def offscreen(tmp_path):
-    runs = []
-
-    def factory(scene_cls, *argv, renderer="fallback"):
-        r = Run(scene_cls, tmp_path, *argv, renderer=renderer)
-        runs.append(r)
-        return r
-
-    yield factory
-    for r in runs:
-        r.close()
-
-
-def load(path) -> np.ndarray:
-    return np.asarray(Image.open(path).convert("RGB")).astype(int)
 
 
 def write_script(tmp_path, script) -> str:
@@ -106,7 +55,7 @@ def test_frames_show_the_world(offscreen, tmp_path, name, renderer, ggui_availab
     pngs = sorted(p for p in os.listdir(tmp_path) if p.startswith(name) and p.endswith(".png"))
     assert pngs == [f"{name}_00000.png", f"{name}_00005.png"]
     img = load(tmp_path / pngs[-1])
-    assert img.shape == (150, 200, 3)
+    assert img.shape == (H, W, 3)
     background = np.round(np.asarray(SCENES[name].background) * 255).astype(int)
     lit = np.any(np.abs(img - background) > 40, axis=2)
     assert 0.001 < lit.mean() < 0.9, "the frame is blank or all foreground"
@@ -115,8 +64,8 @@ def test_frames_show_the_world(offscreen, tmp_path, name, renderer, ggui_availab
     uv = view.to_screen(world.render_positions())
     inside = np.all((uv > 0.03) & (uv < 0.97), axis=1)
     assert inside.sum() >= 20
-    cols = (uv[inside, 0] * 200).astype(int)
-    rows = ((1 - uv[inside, 1]) * 150).astype(int)
+    cols = (uv[inside, 0] * W).astype(int)
+    rows = ((1 - uv[inside, 1]) * H).astype(int)
     near = np.zeros(inside.sum(), bool)
     for dr in (-1, 0, 1):  # rounding of the circle centre: accept the 3x3 neighbourhood
         for dc in (-1, 0, 1):

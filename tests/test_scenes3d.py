@@ -6,78 +6,26 @@ charges' pointer sits on the plane through the box's centre facing the camera an
 buttons; the cloth grabbed through the pick ray follows the pointer, and stays stable with
 implicit Euler at the stiffness cap.
 """
-import csv
 import math
 import os
 
 import numpy as np
 import pytest
-from PIL import Image
 
-from scenes import app, cli, render
+from scenes import cli
 from scenes.charges import Charges, Charges3D
 from scenes.fountain import Fountain, Fountain3D
 from scenes.input import InputState
 from scenes.springs import STIFFNESS, Springs, Springs3D
+from offscreen import H, W, load
 
 SCENES = {"fountain": Fountain3D, "charges": Charges3D, "springs": Springs3D}
-SMALL = {"fountain": 3000, "charges": 150, "springs": 150}
-W, H = 200, 150
-
-
-class Run:
-    """One off-screen run of a 3-D scene, kept open after its last frame."""
-
-    def __init__(self, scene_cls, out, *argv, renderer="splat", particles=None):
-        argv = ["--offscreen", "--out", str(out), "--size", f"{W}x{H}", "--renderer", renderer,
-                "--particles", str(particles or SMALL[scene_cls.name]), *argv]
-        assert cli.scene_class(scene_cls.variants[2], ["--dim", "3", *argv]) is scene_cls
-        self.args = cli.parse_args(scene_cls, argv)
-        self.renderer = render.make_renderer(self.args.renderer, scene_cls.title, self.args.size, True, dim=3)
-        self.scene = scene_cls(cli.options_from(self.args))
-        self.app = app.App(self.scene, self.renderer, self.args, cli.script_from(self.args, scene_cls))
-        self.status = self.app.run()
-        app.write_outputs(self.app)
-        with open(os.path.join(out, f"{scene_cls.name}_stats.csv")) as fh:
-            self.rows = list(csv.DictReader(fh))
-
-    def close(self):
-        self.app.close()
-        self.scene.close()
-        self.renderer.close()
-
-
-@pytest.fixture
-def offscreen(tmp_path):
-    runs = []
-
-    def factory(scene_cls, *argv, out=None, **kw):
-        r = Run(scene_cls, out or tmp_path, *argv, **kw)
-        runs.append(r)
-        return r
-
-    yield factory
-    for r in runs:
-        r.close()
-
-
-def load(path) -> np.ndarray:
-    return np.asarray(Image.open(path).convert("RGB")).astype(int)
 
 
 def script(tmp_path, keys) -> str:
     path = tmp_path / "script.json"
     path.write_text('{"keys": %s}' % str(keys).replace("'", '"'))
     return str(path)
-
-
-@pytest.fixture(scope="session")
-def ggui_available() -> bool:
-    try:
-        render.GGUIRenderer("probe", (64, 64), offscreen=True).close()
-        return True
-    except Exception:  # no Vulkan: GGUI cannot start
-        return False
 
 
 @pytest.mark.parametrize("renderer", ["splat", "fallback", "ggui"])
