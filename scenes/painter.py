@@ -111,6 +111,26 @@ class Painter:
             c = self.gradient[1] + (self.gradient[2] - self.gradient[1]) * (t - ti.f32(1.0))
         return c
 
+    @ti.func
+    def _reach(self, d):
+        """Count a particle ``d`` view or scene sizes out in the frame's extent (1e6 if not finite)."""
+        reach = ti.f32(1e6)
+        if d < ti.f32(1e6):  # false for NaN too
+            reach = d
+        ti.atomic_max(self._extent[None], reach)
+
+    @ti.func
+    def _shade(self, i, p, mode, now, inv_dt, scale):
+        """Particle ``i``'s colour at ``p``: its kind's (mode 0), its age's (1) or its speed's since the
+        last frame (2), on the ramp up to ``scale``; ``p`` is its previous position from now on."""
+        if mode == 0:
+            self.colour[i] = self.palette[self.kind[i]]
+        elif mode == 1:
+            self.colour[i] = self.ramp((now - self.birth[i]) / scale)
+        else:
+            self.colour[i] = self.ramp((p - self.prev[i]).norm() * inv_dt / scale)
+        self.prev[i] = p
+
     def paint(self, src, n: int, ox: float, oy: float, sx: float, sy: float, mode: int, now: float,
               inv_dt: float, scale: float) -> float:
         """Fill pos/colour from ``src`` (the world's render field) unless a particle lies beyond
@@ -126,23 +146,14 @@ class Painter:
         self._extent[None] = 0.0
         for i in range(n):  # first the extent, so a blown-up state never overwrites the last frame
             p = src[i]
-            d = ti.max(ti.abs((p.x - ox) * sx - ti.f32(0.5)), ti.abs((p.y - oy) * sy - ti.f32(0.5)))
-            if not d < ti.f32(1e6):  # also true for NaN
-                d = ti.f32(1e6)
-            ti.atomic_max(self._extent[None], d)
+            self._reach(ti.max(ti.abs((p.x - ox) * sx - ti.f32(0.5)), ti.abs((p.y - oy) * sy - ti.f32(0.5))))
         for i in range(self.capacity):
             if self._extent[None] <= limit:
                 if i < n:
                     p = src[i]
                     p = ti.Vector([ti.min(ti.max(p.x, x0), x1), ti.min(ti.max(p.y, y0), y1)])
                     self.pos[i] = ti.Vector([(p.x - ox) * sx, (p.y - oy) * sy])
-                    if mode == 0:
-                        self.colour[i] = self.palette[self.kind[i]]
-                    elif mode == 1:
-                        self.colour[i] = self.ramp((now - self.birth[i]) / scale)
-                    else:
-                        self.colour[i] = self.ramp((p - self.prev[i]).norm() * inv_dt / scale)
-                    self.prev[i] = p
+                    self._shade(i, p, mode, now, inv_dt, scale)
                 else:
                     self.pos[i] = ti.Vector([-10.0, -10.0], ti.f32)
         return self._extent[None]
@@ -178,19 +189,9 @@ class Painter:
         self._extent[None] = ti.f32(0.0)
         centre = ti.Vector([cx, cy, cz])
         for i in range(n):
-            d = ti.cast((ti.Vector([src[i, 0], src[i, 1], src[i, 2]]) - centre).norm() * inv_size, ti.f32)
-            if not d < ti.f32(1e6):  # also true for NaN
-                d = ti.f32(1e6)
-            ti.atomic_max(self._extent[None], d)
+            self._reach(ti.cast((ti.Vector([src[i, 0], src[i, 1], src[i, 2]]) - centre).norm() * inv_size, ti.f32))
         for i in range(n):
             if self._extent[None] <= limit:
-                p = ti.Vector([src[i, 0], src[i, 1], src[i, 2]])
-                if mode == 0:
-                    self.colour[i] = self.palette[self.kind[i]]
-                elif mode == 1:
-                    self.colour[i] = self.ramp((now - self.birth[i]) / scale)
-                else:
-                    self.colour[i] = self.ramp((p - self.prev[i]).norm() * inv_dt / scale)
-                self.prev[i] = p
+                self._shade(i, ti.Vector([src[i, 0], src[i, 1], src[i, 2]]), mode, now, inv_dt, scale)
         return self._extent[None]
 
