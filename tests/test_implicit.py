@@ -5,6 +5,7 @@ Checked against physics: the oscillator's order and per-step amplification ``1/s
 every explicit integrator on the same stiff grid, the clamped spring Jacobian against finite
 differences, and bitwise determinism across runs and thread counts.
 """
+import contextlib
 import math
 import subprocess
 import sys
@@ -165,14 +166,25 @@ def test_runtime_stiffness_change_matches_fresh_world(stiff_grid, make_world):
     assert world.solver.iterations == fresh.solver.iterations
 
 
-def test_non_convergence_is_reported(stiff_grid):
+@contextlib.contextmanager
+def capped(stiff_grid, iterations: int):
+    """The stiff grid afresh under implicit Euler at k = 1e8 N/m, its solver capped at
+    ``iterations`` a tick: (world, solver). The cap and the failure policy are restored after."""
     world, springs, positions, masses, *_ = stiff_grid
     reset(world, positions, masses, "implicit_euler")
     springs.stiffness = 1e8
     solver = world.solver
-    failures = solver.failures
-    solver.max_iterations = 3
+    kept = solver.max_iterations, solver.on_failure
+    solver.max_iterations = iterations
     try:
+        yield world, solver
+    finally:
+        solver.max_iterations, solver.on_failure = kept
+
+
+def test_non_convergence_is_reported(stiff_grid):
+    with capped(stiff_grid, 3) as (world, solver):
+        failures = solver.failures
         with pytest.warns(ConvergenceWarning, match="after 3 iterations"):
             world.tick(1 / 60)
         assert not solver.converged and solver.iterations == 3 and solver.residual > solver.tolerance
@@ -182,8 +194,6 @@ def test_non_convergence_is_reported(stiff_grid):
         with pytest.raises(SolverNotConverged):
             world.tick(1 / 60)
         assert np.array_equal(world.positions(), x) and world.ticks == ticks  # not applied
-    finally:
-        solver.max_iterations, solver.on_failure = 500, "warn"
     with warnings.catch_warnings():
         warnings.simplefilter("error", ConvergenceWarning)
         world.tick(1 / 60)
@@ -194,13 +204,8 @@ def test_a_batch_of_unconverged_ticks_warns_once_and_counts_each(stiff_grid):
     """run(k) solves its ticks on the device (one launch for a serial world) and reports back once:
     every tick that hit the cap is counted, one warning names the last and the count; with
     on_failure="raise" the batch stops at the first, the ticks before it applied."""
-    world, springs, positions, masses, *_ = stiff_grid
-    reset(world, positions, masses, "implicit_euler")
-    springs.stiffness = 1e8
-    solver = world.solver
-    failures = solver.failures
-    solver.max_iterations = 2
-    try:
+    with capped(stiff_grid, 2) as (world, solver):
+        failures = solver.failures
         with pytest.warns(ConvergenceWarning, match=r"after 2 iterations .* at tick \d+.*\(5 ticks of this batch"):
             world.run(5, 1 / 60)
         assert solver.failures == failures + 5 and not solver.converged and solver.iterations == 2
@@ -209,8 +214,6 @@ def test_a_batch_of_unconverged_ticks_warns_once_and_counts_each(stiff_grid):
         with pytest.raises(SolverNotConverged):
             world.run(5, 1 / 60)
         assert world.ticks == ticks
-    finally:
-        solver.max_iterations, solver.on_failure = 500, "warn"
 
 
 def test_settings_survive_integrator_switch(stiff_grid):
