@@ -1,12 +1,14 @@
-"""Small builders shared by the tests, and the integrator sets they are parametrised over.
+"""Small builders and checks shared by the tests, and the integrator sets they are parametrised over.
 
 The sets are read from the registry (``taichi_quantum.integrators.REGISTRY``), never kept by hand:
 a new integrator class gets every test whose set it belongs to.
 """
 import numpy as np
+import pytest
 
 import taichi_quantum as tq
 from taichi_quantum.integrators import REGISTRY
+from taichi_quantum.reference import Reference
 
 #: Every explicit integrator (the NumPy reference implements exactly these).
 EXPLICIT = tuple(name for name in tq.INTEGRATORS if not REGISTRY[name].implicit)
@@ -43,6 +45,21 @@ def random_world(make_world, rng, integrator: str, dim: int = 2, n: int = 12, da
     world.add(tq.FixedMagnetism(ids[:5], position=rng.uniform(-1, 1, dim), charge=-1.0, k=0.05, eps=1e-2))
     return world
 
+
+def tick_with_reference(world, ticks: int, dt: float = 2e-3) -> None:
+    """Tick ``world`` and the NumPy oracle made from it now ``ticks`` times by ``dt``: positions and
+    velocities agree within 1e-12 of the scale (1 + the largest coordinate), every energy within
+    1e-12 relative (or absolute, near zero)."""
+    ref = Reference.from_world(world)
+    for _ in range(ticks):
+        world.tick(dt)
+        ref.tick(dt)
+    scale = 1 + np.abs(ref.x).max()
+    assert np.abs(world.positions() - ref.x).max() < 1e-12 * scale
+    assert np.abs(world.velocities() - ref.velocities()).max() < 1e-12 * scale
+    e, e_ref = world.energy(), ref.energy()
+    for key in ("kinetic", "potential", "total"):
+        assert e[key] == pytest.approx(e_ref[key], rel=1e-12, abs=1e-12), key
 
 # -- a window's stats rows (scenes' --log), read independently of the frame rate ----------------------
 # A row is written at the end of its frame: ``ticks`` are that frame's ticks, ``cpu_ms`` and ``wall_ms``

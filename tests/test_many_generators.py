@@ -6,9 +6,8 @@ import pytest
 
 import taichi_quantum as tq
 from taichi_quantum.integrators import cg, stages
-from taichi_quantum.reference import Reference
 
-from helpers import EXPLICIT
+from helpers import EXPLICIT, tick_with_reference
 
 N = 64
 INSTANCES = 4
@@ -38,14 +37,7 @@ def many_generators_world(dim: int, integrator: str, seed: int = 7) -> tq.World:
 @pytest.mark.parametrize("integrator", EXPLICIT)
 def test_twenty_generators_match_the_oracle(dim, integrator):
     with many_generators_world(dim, integrator) as world:
-        ref = Reference.from_world(world)
-        for _ in range(20):
-            world.tick(2e-3)
-            ref.tick(2e-3)
-        scale = 1 + np.abs(ref.x).max()
-        assert np.abs(world.positions() - ref.x).max() < 1e-12 * scale
-        assert np.abs(world.velocities() - ref.velocities()).max() < 1e-12 * scale
-        assert world.energy()["total"] == pytest.approx(ref.energy()["total"], rel=1e-12, abs=1e-12)
+        tick_with_reference(world, 20)
 
 
 def _implicit_run(dim: int, preconditioner: str) -> tuple:

@@ -6,7 +6,7 @@ import taichi_quantum as tq
 from taichi_quantum import reference
 from taichi_quantum.reference import Reference
 
-from helpers import EXPLICIT, random_world
+from helpers import EXPLICIT, random_world, tick_with_reference
 
 
 def test_the_reference_implements_every_explicit_integrator():
@@ -38,16 +38,7 @@ def test_random_world_matches_reference(worlds, integrator, dim):
     world, x0, v0 = worlds(dim)
     world.integrator = integrator
     world.respawn(np.arange(world.count), x0, v0)
-    ref = Reference.from_world(world)
-    for _ in range(40):
-        world.tick(2e-3)
-        ref.tick(2e-3)
-    scale = 1 + np.abs(ref.x).max()
-    assert np.abs(world.positions() - ref.x).max() < 1e-12 * scale
-    assert np.abs(world.velocities() - ref.velocities()).max() < 1e-12 * scale
-    e, e_ref = world.energy(), ref.energy()
-    for key in ("kinetic", "potential", "total"):
-        assert e[key] == pytest.approx(e_ref[key], rel=1e-12, abs=1e-12)
+    tick_with_reference(world, 40)
 
 
 def test_single_generator_forces_match_reference(make_world, rng):
