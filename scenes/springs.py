@@ -75,22 +75,31 @@ class Springs(Scene):
         n = self.options.particles
         cols = max(2, round(math.sqrt(n * 1.3)))
         rows = max(2, n // cols)
-        self.cols, self.rows = cols, rows
         h = self.width / (cols - 1)
-        self.x0 = sheet_positions(cols, rows, spacing=h) + (-self.width / 2, self.top)
-        self.world = tq.World(capacity=rows * cols, dim=2, integrator=self.options.integrator,
+        pairs = sheet_springs(cols, rows)
+        self.build_sheet(cols, rows, sheet_positions(cols, rows, spacing=h) + (-self.width / 2, self.top), pairs,
+                         pin_gaps=6, lines=pairs)
+
+    def build_sheet(self, cols: int, rows: int, x0: np.ndarray, pairs: np.ndarray, pin_gaps: int,
+                    lines: np.ndarray) -> None:
+        """The world and painter of a ``cols`` x ``rows`` sheet at rest at ``x0`` (its dimension the
+        world's), its springs ``pairs``, pinned along its first row at about ``pin_gaps`` equal gaps
+        and both ends, ``lines`` drawn; and the scene's state at rest (the defaults, nothing dragged)."""
+        self.cols, self.rows = cols, rows
+        self.x0 = x0
+        dim = x0.shape[1]
+        self.world = tq.World(capacity=rows * cols, dim=dim, integrator=self.options.integrator,
                               delta=self.options.delta, damping=self.default_damping, check_every=4,
                               max_ticks_per_frame=self.max_ticks_per_frame)
         self.ids = self.world.add_particles(self.x0, masses=self.mass)
-        pairs = sheet_springs(cols, rows)
         self.network = self.world.add(tq.Spring(pairs, stiffness=self.default_stiffness))
-        pins = np.unique(np.r_[np.arange(0, cols, max(1, (cols - 1) // 6)), cols - 1])
+        pins = np.unique(np.r_[np.arange(0, cols, max(1, (cols - 1) // pin_gaps)), cols - 1])
         self.pins = self.world.add(tq.FixedSpring(pins, anchors=self.x0[pins], stiffness=self.default_pin_stiffness))
         self.mouse = self.world.add(tq.FixedSpring([0], anchors=self.x0[:1], stiffness=0.0))
         self.kinds = np.full(rows * cols, FREE, dtype=np.int32)
         self.kinds[pins] = PINNED
         self.painter = Painter(rows * cols, palette=[(0.75, 0.85, 1.0), (1.0, 0.85, 0.2), (0.3, 1.0, 0.45)],
-                               kinds=self.kinds, lines=pairs)
+                               kinds=self.kinds, lines=lines, dim=dim)
         # largest stiffness eigenvalue for k = 1, m = 1: omega_max^2 = k * lambda_unit / m
         self.lambda_unit = highest_frequency(self.x0, pairs) ** 2
         self.stiffness, self.pin_stiffness = self.default_stiffness, self.default_pin_stiffness
@@ -346,34 +355,13 @@ class Springs3D(Scene3D, Springs):
         n = self.options.particles
         cols = max(3, round(math.sqrt(n)))
         rows = max(3, n // cols)
-        self.cols, self.rows = cols, rows
         h = self.width / (cols - 1)
         grid = sheet_positions(cols, rows, spacing=h)  # (col, -row) * h: the rows run towards the viewer
-        self.x0 = np.stack([grid[:, 0] - self.width / 2, np.full(len(grid), self.top),
-                            -grid[:, 1] - self.width / 2], axis=1)
-        self.world = tq.World(capacity=rows * cols, dim=3, integrator=self.options.integrator,
-                              delta=self.options.delta, damping=self.default_damping, check_every=4,
-                              max_ticks_per_frame=self.max_ticks_per_frame)
-        self.ids = self.world.add_particles(self.x0, masses=self.mass)
-        pairs = np.concatenate([sheet_springs(cols, rows), bend_springs(cols, rows)])
-        self.network = self.world.add(tq.Spring(pairs, stiffness=self.default_stiffness))
-        pins = np.unique(np.r_[np.arange(0, cols, max(1, (cols - 1) // 4)), cols - 1])
-        self.pins = self.world.add(tq.FixedSpring(pins, anchors=self.x0[pins], stiffness=self.default_pin_stiffness))
-        self.mouse = self.world.add(tq.FixedSpring([0], anchors=self.x0[:1], stiffness=0.0))
-        self.kinds = np.full(rows * cols, FREE, dtype=np.int32)
-        self.kinds[pins] = PINNED
-        self.painter = Painter(rows * cols, palette=[(0.75, 0.85, 1.0), (1.0, 0.85, 0.2), (0.3, 1.0, 0.45)],
-                               kinds=self.kinds, lines=sheet_springs(cols, rows, shear=False), dim=3)
-        self.lambda_unit = highest_frequency(self.x0, pairs) ** 2
-        self.stiffness, self.pin_stiffness = self.default_stiffness, self.default_pin_stiffness
-        self.drag_stiffness = self.default_drag_stiffness
-        self.dragged = -1
+        x0 = np.stack([grid[:, 0] - self.width / 2, np.full(len(grid), self.top), -grid[:, 1] - self.width / 2],
+                      axis=1)
+        self.build_sheet(cols, rows, x0, np.concatenate([sheet_springs(cols, rows), bend_springs(cols, rows)]),
+                         pin_gaps=4, lines=sheet_springs(cols, rows, shear=False))
         self._plane = None  # (point, normal) of the drag, fixed when the particle is grabbed
-        self.frame_step = 1 / 60
-        self.last_stable = self.parameters()
-        if not self.stable():
-            self.last_stable.update(integrator=self.default_integrator, damping=self.default_damping,
-                                    delta=self.options.delta)
         self.decor = Decor.grid((0.0, 0.0, 0.0), self.bounds[1][0], 14, y=self.bounds[0][1])
 
     def grab(self, pointer: np.ndarray) -> None:
