@@ -127,6 +127,17 @@ class SegmentTrace:
         self.filled: dict[int, bool] = {}
 
 
+class HelperKernel:
+    """A helper kernel of :class:`StageCode`, read by its name from the structure's ``_kernels``
+    (which makes them all on the first read)."""
+
+    def __set_name__(self, owner, name: str):
+        self.name = name
+
+    def __get__(self, code, owner=None):
+        return self if code is None else getattr(code._kernels, self.name)
+
+
 class StageCode:
     """The stage functions and the helper kernels of one structure, specialised for its generator
     kinds (from their code twins); every kernel takes the world's row ``w`` first."""
@@ -312,25 +323,11 @@ class StageCode:
     # -- helper kernels outside the tick (see the wrappers on Stages) -------------------------------
     # The helper kernels, made on first use: Taichi keeps every kernel object a process makes (with
     # the fields it reads), so a structure that never runs one makes none.
-    @property
-    def fill_accelerations(self):
-        return self._kernels.fill_accelerations
-
-    @property
-    def kick(self):
-        return self._kernels.kick
-
-    @property
-    def energy(self):
-        return self._kernels.energy
-
-    @property
-    def first_non_finite(self):
-        return self._kernels.first_non_finite
-
-    @property
-    def prepare_kernel(self):
-        return self._kernels.prepare_kernel
+    fill_accelerations = HelperKernel()
+    kick = HelperKernel()
+    energy = HelperKernel()
+    first_non_finite = HelperKernel()
+    prepare_kernel = HelperKernel()
 
     @functools.cached_property
     def _kernels(self) -> SimpleNamespace:
