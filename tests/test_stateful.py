@@ -128,6 +128,12 @@ def value_for(shape, low, high):
         lambda xs: np.reshape(xs, shape))
 
 
+def draw_settable(data) -> tuple:
+    """A run-time parameter the rules set: (its generator's index, its name, its shape: ``SETTABLE``)."""
+    index = data.draw(st.sampled_from(sorted(SETTABLE)), "generator")
+    name = data.draw(st.sampled_from(sorted(SETTABLE[index])), "parameter")
+    return index, name, SETTABLE[index][name]
+
 # -- reading a world's public bits ------------------------------------------------------------------
 def bits(value):
     """A comparable form of ``value``: floats and arrays by their bytes (NaN equals NaN)."""
@@ -409,9 +415,7 @@ class PublicApi(RuleBasedStateMachine):
     # -- the generators' run-time parameters -------------------------------------------------------
     @rule(data=st.data())
     def parameter(self, data):
-        index = data.draw(st.sampled_from(sorted(SETTABLE)), "generator")
-        name = data.draw(st.sampled_from(sorted(SETTABLE[index])), "parameter")
-        shape = SETTABLE[index][name]
+        index, name, shape = draw_settable(data)
         if name == "ids":
             value = np.array(data.draw(st.lists(st.integers(0, self.a.count - 1), min_size=shape, max_size=shape)))
         elif name in ("anchors", "position"):
@@ -430,9 +434,7 @@ class PublicApi(RuleBasedStateMachine):
 
     @rule(data=st.data())
     def parameter_bad(self, data):
-        index = data.draw(st.sampled_from(sorted(SETTABLE)), "generator")
-        name = data.draw(st.sampled_from(sorted(SETTABLE[index])), "parameter")
-        shape = SETTABLE[index][name]
+        index, name, shape = draw_settable(data)
         if name == "ids":
             count = self.a.count
             value = data.draw(st.sampled_from([[0], [0, 1, 2], [0, count], [-1, 0], [0.5, 1.0], "01", None]))
