@@ -8,10 +8,10 @@ Above ``EXACT_MAX`` (2,048) charges the pairs are summed by ``Magnetism``'s Coul
 ``--theta`` (default ``SCENE_THETA`` = 0.25, an RMS force error of at most 1e-3,
 docs/theory.md#the-coulomb-tree; the HUD's slider sets it, 0 is the exact sum over all pairs); the
 default 2,000 are summed exactly (as fast there, and no tree to compile). With the tree on, the HUD's
-energy is the world's ``energy()``, from the same tree
-(about one force evaluation). At theta = 0 it sums all pairs, which costs far more than a tick (2.2 s
-at 8,000 charges, a tick 45 ms): :class:`PairEnergy` then measures it a share of the pairs per frame
-from a snapshot of the state, so no frame stalls, and the HUD says how old it is.
+energy is the world's ``energy()``, from the same tree (about one force evaluation). At theta = 0 it
+sums all pairs, which costs far more than a tick (docs/architecture.md#the-figures-behind-the-codes-choices):
+:class:`PairEnergy` then measures it a share of the pairs per frame from a snapshot of the state, so
+no frame stalls, and the HUD says how old it is.
 """
 import argparse
 import math
@@ -82,9 +82,9 @@ class PairEnergy(ChunkedEnergy):
     share of rows per frame (see :class:`~scenes.pacing.ChunkedEnergy`)."""
 
     TREE_EVERY_S = 1.0
-    #: members per share of the tree's potential walk: at 20,000 charges on the 2-core test machine a
-    #: share takes about 20 ms, of which about 10 ms rebuild the tree (5,000 took 38 ms: frames of two
-    #: ticks and a share reached 2.5x the median frame)
+    #: members per share of the tree's potential walk: a share rebuilds the tree and must stay a small
+    #: part of a frame; twice as many made the frames with a share stand out
+    #: (docs/architecture.md#the-figures-behind-the-codes-choices)
     TREE_SHARE_MEMBERS = 2500
 
     def __init__(self, scene):
@@ -212,8 +212,8 @@ class Charges(Scene):
                               gravity_enabled=False, damping=self.default_damping, check_every=4,
                               max_ticks_per_frame=self.max_ticks_per_frame)
         # the energy criterion of the divergence check needs a reference energy, an all-pairs sum at
-        # the first tick (2.2 s at 8,000 charges): the walls and the softening keep this scene finite,
-        # and the finiteness and explosion checks remain
+        # the first tick (far more than a tick: the module docstring): the walls and the softening keep
+        # this scene finite, and the finiteness and explosion checks remain
         self.world.energy_growth_limit = math.inf
         low, high = np.array(self.box)
         self.x0 = (low + high) / 2 + self.rng.uniform(-0.9, 0.9, (n, self.dim)) * (high - low) / 2
@@ -366,8 +366,8 @@ class Charges(Scene):
 
 class PairEnergy3D(PairEnergy):
     """The 3-D charges' energy: the same measurement on a smaller share of a window frame (its
-    softened pair potential, an ``atan2`` per pair in f64, took 11 ms of each frame at 15 % of the
-    budget; at 5 % the HUD's figure is about half a second old at 30 frames/s)."""
+    softened pair potential costs an ``atan2`` per pair in f64; the frame times and the age of the
+    HUD's figure: docs/architecture.md#the-figures-behind-the-codes-choices)."""
 
     WINDOW_SHARE = 0.05
 

@@ -14,8 +14,9 @@ from collections import deque
 #: The wall time a window frame aims at (input, simulation, energy, drawing): at most 0.1 s, so a
 #: frame is read and drawn at least 10 times a second; the pacer fits the ticks into what is left.
 FRAME_BUDGET_S = 0.08
-#: The simulation may always take this share of the budget, however slow the drawing is (a loaded
-#: machine drew the springs in 60-80 ms: the budget alone would leave one 2 ms tick a frame).
+#: The simulation may always take this share of the budget, however slow the drawing is (on a
+#: loaded machine the drawing alone may nearly fill the budget and leave one tick a frame:
+#: docs/architecture.md#the-figures-behind-the-codes-choices).
 SIM_SHARE = 0.3
 RECENT_S = 1.0  # frames/s, the simulated / real ratio and the drop rate cover the last second
 PACER_SAMPLES = 9  # the tick and frame costs are medians of this many recent frames

@@ -27,7 +27,8 @@ from .splat import (S_AMBIENT, S_DECOR, S_LIGHT, S_LINE, S_MARKER, S_MARKER_POS,
 RENDERER_ENV = "TQ_RENDERER"
 RENDERERS = ("auto", "ggui", "fallback", "splat")
 #: GGUI draws this many circles or more by splatting them into an image (:func:`splat`): software
-#: Vulkan (lavapipe) took 215 ms for 100,000 circles at 800x600, the splat and the image 10-25 ms.
+#: Vulkan draws many circles far slower than the splat and the image take
+#: (docs/architecture.md#the-figures-behind-the-codes-choices).
 SPLAT_FROM = 5000
 
 
@@ -395,7 +396,8 @@ def _window(choice: str, title: str, size, offscreen: bool):
 
 def make_renderer(choice: str, title: str, size, offscreen: bool, dim: int = 2, arch: str = "cpu"):
     """The renderer ``choice`` asks for. ``auto``: a 3-D scene on the CPU backend gets the software
-    renderer (GGUI's 3-D scene on software Vulkan took 127 ms for 100,000 particles), shown in a
+    renderer (GGUI's 3-D scene is slow on software Vulkan:
+    docs/architecture.md#the-figures-behind-the-codes-choices), shown in a
     GGUI window; anything else GGUI, falling back to ti.GUI when Vulkan is missing. ``splat``: the
     software renderer for every frame, 2-D too (off screen it needs no Vulkan)."""
     if choice == "fallback":

@@ -222,8 +222,9 @@ def _to_field(src: ti.types.ndarray(dtype=ti.u8, ndim=3), dst: ti.template()):
 
 class ImageField:
     """A uint8 image as a Taichi field, the form GGUI's public ``canvas.set_image`` converts fast: it
-    converts a NumPy image element by element (12 ms at 800x600 here), a field in a parallel kernel
-    (1 ms). :meth:`of` copies pixels (width, height, channels) in; a new size makes a new field."""
+    converts a NumPy image element by element, a field in a parallel kernel
+    (docs/architecture.md#the-figures-behind-the-codes-choices). :meth:`of` copies pixels
+    (width, height, channels) in; a new size makes a new field."""
 
     def __init__(self):
         self.field = None
@@ -264,7 +265,7 @@ class Raster:
 
     def __init__(self, size, parallel: bool = False):
         """parallel: the discs' loop on all threads with integer atomics (a GPU); on a CPU one
-        thread with plain stores did as well (7.7 against 8.2 ms of CPU for 20,000 discs here)."""
+        thread with plain stores does as well (docs/architecture.md#the-figures-behind-the-codes-choices)."""
         self.parallel = parallel
         self._disc = np.zeros((1, 3), np.float32)  # each disc drawn: its pixel centre and radius
         self.resize(size)

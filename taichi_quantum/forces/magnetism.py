@@ -189,8 +189,9 @@ class Magnetism(CoulombLaw, CoulombTree):
     @property
     def prepare_in_own_kernel(self) -> bool:
         """With the tree compiled, ``prepare`` holds its build and walk (hundreds of loops): compiled
-        once in the tick's prepare kernel instead of once per stage (rk4 inlined it four times: a
-        2,000-charge world took 92 s to its first tick against 24 s for semi-implicit Euler)."""
+        once in the tick's prepare kernel instead of once per stage, where rk4 would inline it and
+        compile it four times (the first ticks' times:
+        docs/architecture.md#the-figures-behind-the-codes-choices)."""
         return self.tree_compiled
 
     def lane_arrays(self, p):

@@ -66,8 +66,8 @@ GPU_TILE = 256
 #: (``stages.SERIAL_WORK`` = 128^2 pair entries) is below it.
 EXACT_MAX = 2048
 #: The charges scene's theta: RMS relative acceleration error <= 1e-3 at its density and law, on
-#: uniform and clustered charges and on the scene's own states (docs/theory.md#the-coulomb-tree;
-#: 0.3 reached 1.05e-3 on the scene's state after 2 s).
+#: uniform and clustered charges and on the scene's own states, with a margin
+#: (docs/theory.md#the-coulomb-tree: the errors measured, 0.3's too).
 SCENE_THETA = 0.25
 
 

@@ -49,7 +49,7 @@ class ForestRuth(CachedAcceleration):
     def kick_accel(self, st: ti.template(), d: ti.template(), i, xi, vi, a_old, c):
         """The acceleration of a kick of ``c`` (= fraction * h) at ``xi`` from velocity ``vi``. The
         iterations are a run-time loop, so the force code is compiled once per kick, not once per
-        iteration (an every-generator world's tick kernel compiles 3x faster)."""
+        iteration (the compile times: docs/architecture.md#the-figures-behind-the-codes-choices)."""
         ai = a_old
         # ti.static: one evaluation when no force reads the velocity, the loop is then gone
         for _ in range(ti.static(VELOCITY_ITERATIONS if st.velocity_dependent else 1)):
