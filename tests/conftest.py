@@ -1,8 +1,8 @@
 """Test set-up: Taichi is initialised once per session on the CPU in float64 (tests that need
 another configuration re-initialise through the ``runtime`` fixture and restore it). Two options
-change the conditions of the window tests (tests/test_gui.py), so that their independence of the
-machine's speed can be seen on one machine (docs/test_timing.md): ``--window-particles`` and
-``--window-delta``."""
+change the conditions of the window tests (tests/windows.py's windows), so that their independence
+of the machine's speed can be seen on one machine (docs/test_timing.md): ``--window-particles`` and
+``--window-delta``. The scenes' off-screen runs (tests/offscreen.py) are made and closed here too."""
 import numpy as np
 import pytest
 

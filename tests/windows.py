@@ -55,9 +55,10 @@ def xvfb():
 
 
 class Window:
-    """A scene running in a real window, with its stats log and its X window id. The display's
-    conditions apply: its particle count replaces the test's ``--particles`` unless ``count``
-    (the count is what the test is about), its tick length is added unless the test gives one."""
+    """A scene running in a real window of ``size`` pixels, with its stats log and its X window id.
+    The display's conditions apply: its particle count replaces the test's ``--particles`` unless
+    ``count`` (the count is what the test is about), its tick length is added unless the test gives
+    one."""
 
     def __init__(self, display: Display, tmp_path, scene, *argv, count: bool = False, size: tuple = (W, H)):
         self.env = dict(os.environ, DISPLAY=display.name, PYTHONPATH=os.getcwd())
