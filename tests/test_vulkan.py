@@ -260,25 +260,14 @@ def twenty_world(n: int, dim: int, integrator: str) -> tq.World:
     return world
 
 
-def edge_world(n: int, dim: int, integrator: str) -> tq.World:
-    """The every-generator world and one more Drag: six generators whose widest loops ``limits``
-    bounds at exactly Vulkan's 32 storage buffers, so it must run, and give the CPU's bits."""
-    world = every_generator_world(n, integrator, dim=dim)
-    world.add(tq.Drag(np.arange(n), k1=0.05, k2=0.01))
-    return world
-
-
-def five_world(n: int, dim: int, integrator: str) -> tq.World:
-    return every_generator_world(n, integrator, dim=dim)
-
-
-#: name -> (builder, whether Vulkan must run it rather than refuse it)
-WIDE_WORLDS = {"issue's six": (issue_world, False), "twenty": (twenty_world, False),
-               "five": (five_world, True), "six at the limit": (edge_world, True)}
-#: The wide worlds the field storage is checked on: the six generators that failed on the ndarray
-#: storage and twenty generators (the five and the six at the old limit were that storage's edges;
-#: each world kind costs a compile per integrator and dimension on software Vulkan).
-FIELD_WIDE_WORLDS = ("issue's six", "twenty")
+#: The wide worlds the field storage is checked on, each with the integrators it runs: the six
+#: generators that failed on the ndarray storage with every integrator (each compiles shaders of its
+#: own); twenty generators of the same five classes with the widest explicit tick (rk4: four
+#: gathers) and the implicit solve (its force, Jacobian and CG loops). Twenty bind the same stores
+#: as six (a shader binds one buffer per store, whatever the instances), and each integrator costs
+#: software Vulkan a compile per world and dimension; tests/test_many_generators.py checks twenty
+#: generators with every integrator against the oracle on the CPU.
+WIDE_WORLDS = {"issue's six": (issue_world, tq.INTEGRATORS), "twenty": (twenty_world, ("rk4", "implicit_euler"))}
 
 
 def outcome(build, n: int, dim: int, integrator: str):
@@ -302,11 +291,12 @@ def outcome(build, n: int, dim: int, integrator: str):
 
 
 def test_wide_worlds_give_the_cpu_bits_or_are_refused(vulkan):
-    """Every integrator, 2-D and 3-D, 10 and 64 particles: Vulkan gives the CPU's positions and
-    velocities (and the implicit solver's iterations, residual and converged). On the field storage
-    none of these worlds is refused: a shader binds one buffer per store, not per array."""
-    cases = [(name, n, dim, integrator) for name in FIELD_WIDE_WORLDS for n in (10, 64) for dim in (2, 3)
-             for integrator in tq.INTEGRATORS]
+    """The wide worlds' integrators (``WIDE_WORLDS``), 2-D and 3-D, 10 and 64 particles: Vulkan gives
+    the CPU's positions and velocities (and the implicit solver's iterations, residual and
+    converged). On the field storage none of these worlds is refused: a shader binds one buffer per
+    store, not per array."""
+    cases = [(name, n, dim, integrator) for name, (_, integrators) in WIDE_WORLDS.items() for n in (10, 64)
+             for dim in (2, 3) for integrator in integrators]
     gpu = {case: outcome(WIDE_WORLDS[case[0]][0], *case[1:]) for case in cases}
     ran = [case for case in cases if not isinstance(gpu[case], str)]
     tq.init(arch="cpu", precision=vulkan)
