@@ -212,15 +212,15 @@ def run(scene_cls, argv=None, init: bool = True, retry_window: bool = False) -> 
             app.close()
         if scene is not None:
             scene.close()
-        if init:  # the runtime this call started ends here: 0.02 s, where the interpreter's exit took 0.5 s
-            ti.reset()
+        if init:  # the runtime this call started ends here, far sooner than the interpreter's exit would
+            ti.reset()  # (docs/architecture.md#the-figures-behind-the-codes-choices)
 
 
 def exit_now(status: int) -> None:
     """End a command: Python's exit handlers run and the streams are flushed, then ``os._exit``.
     Everything of the scene is closed by then (``run``: the window, the log, the runtime with its
-    kernel cache); the interpreter's own teardown of Taichi's, LLVM's and Vulkan's objects took
-    another 0.45 s after the window had gone on esc (springs: 0.65 s to exit, 0.21 s this way)."""
+    kernel cache), and the interpreter's own slow teardown of Taichi's, LLVM's and Vulkan's objects
+    is skipped (docs/architecture.md#the-figures-behind-the-codes-choices)."""
     atexit._run_exitfuncs()
     sys.stdout.flush()
     sys.stderr.flush()

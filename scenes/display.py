@@ -28,7 +28,7 @@ _PROBE = ("import ctypes, ctypes.util, sys\n"
 def display_problem() -> str | None:
     """Why no window can open here, or None when the X display answers.
 
-    Probed in a short child process (no Taichi, about 50 ms) before any window is made, because
+    Probed in a short child process (no Taichi, so it starts quickly) before any window is made, because
     Taichi ends the whole process (status 0 or 1, "cannot initialize GLFW") when GLFW cannot reach
     the display: no ``except`` can catch that. The child also bounds a display that hangs.
     """
