@@ -14,12 +14,25 @@ interval of the render positions.
 """
 from __future__ import annotations
 
+import functools
 import math
 from fractions import Fraction
 
 #: Relative slack when comparing the clock with ``delta``, so frame times that add up to a whole
 #: number of ticks (60 x 1/60 s against 240 x 1/240 s) give the same number of ticks despite rounding.
 CLOCK_SLACK = 1e-9
+
+
+@functools.lru_cache(maxsize=64)
+def exact(seconds: float) -> Fraction:
+    """The exact value of a float time: made once per distinct length (a world ticks with a few),
+    since building a Fraction from a float costs more than the sums it goes into."""
+    return Fraction(seconds)
+
+
+def exact_steps(seconds: float, count: int) -> Fraction:
+    """``count`` exact additions of ``seconds`` (one tick: no product to reduce)."""
+    return exact(seconds) if count == 1 else count * exact(seconds)
 
 
 class FixedStepClock:
@@ -47,19 +60,19 @@ class FixedStepClock:
 
     def add_time(self, dt: float, count: int = 1) -> None:
         """``count`` steps of ``dt`` given directly (``tick``/``run``): they add to ``time`` too."""
-        self.exact_time += count * Fraction(dt)
+        self.exact_time += exact_steps(dt, count)
 
     def ticked(self, dt: float, count: int = 1) -> None:
         """Record ``count`` ticks of ``dt`` run (exactly ``count`` additions of ``dt``)."""
-        self.exact_tick_time += count * Fraction(dt)
+        self.exact_tick_time += exact_steps(dt, count)
         self.ticks += count
 
     def ticks_due(self, frame_dt: float) -> int:
         """Add a frame of ``frame_dt`` to ``time``; return the whole ticks of ``delta`` due now
         (at most ``max_ticks_per_frame``). Only with a ``delta``."""
-        self.exact_time += Fraction(frame_dt)
+        self.exact_time += exact(frame_dt)
         threshold = self.delta * (1.0 - CLOCK_SLACK)
-        step = Fraction(self.delta)
+        step = exact(self.delta)
         due = 0
         while due < self.max_ticks_per_frame and \
                 float(self.exact_time - self.exact_tick_time - due * step) >= threshold:
@@ -73,7 +86,7 @@ class FixedStepClock:
         behind = float(self.exact_time - self.exact_tick_time)
         if behind >= delta * (1.0 - CLOCK_SLACK):
             dropped = math.floor(behind / delta + CLOCK_SLACK)
-            self.exact_time -= dropped * Fraction(delta)
+            self.exact_time -= dropped * exact(delta)
             self.dropped_time += dropped * delta
             behind = float(self.exact_time - self.exact_tick_time)
         return min(max(behind, 0.0), delta)
