@@ -30,6 +30,9 @@ from taichi_quantum.integrators.cg_kernels import scratch_layout
 from taichi_quantum.state import ParticleState, padded_length
 
 MIB = 2**20
+#: What loading a grown tree's copy kernels from Taichi's disk cache may add to a child's resident
+#: memory (5 MiB measured on the 2-core VM).
+KERNEL_ALLOWANCE = 8 * MIB
 #: The bounds on a refused call: its time and the process's peak resident memory.
 REFUSAL_SECONDS, PEAK_RSS = 1.0, 200 * MIB
 #: The address space a child may still map once Taichi has started (its RLIMIT_AS is set to its
@@ -228,15 +231,28 @@ def test_oversized_snapshots_and_worlds_are_refused_in_a_small_process(snapshots
 
 
 def test_nbytes_is_what_the_process_holds(tmp_path):
-    """Taichi zero-fills a new field tree, so the stores are resident at once: the child's resident
+    """Taichi zero-fills a new field tree, so the stores are resident at once: a child's resident
     memory grows by what its stores hold (``arena.held_bytes``), at least the world's nbytes (a
-    100,000-particle 3-D world, 33 MB; its store rounds the rows up to a power of two)."""
-    (report,) = run_children([("nbytes", json.dumps({"capacity": 100_000, "dim": 3}), "none")], tmp_path)
-    assert report["error"] is None, report
-    grown = report["rss_after"] - report["rss_before"]
-    assert report["nbytes"] == memory.total_bytes(ParticleState.layout(100_000, 3, ti.f64))
-    assert report["nbytes"] <= report["held"] <= 2 * report["nbytes"]
-    assert 0.9 * report["nbytes"] <= grown <= 1.1 * report["held"] + 4 * MIB, report
+    100,000-particle 3-D world, 33 MB; its store rounds the rows up to a power of two). Growing the
+    store also makes the copy kernels of its new tree in that window: a first pair of children puts
+    them in Taichi's disk cache (compiling them took up to 25 MiB more), so the measured pair only
+    loads them, the same for both sizes; the second child makes a world of twice the capacity, and
+    the difference of the two growths is the difference of what their stores hold."""
+    capacities = (100_000, 200_000)
+    cases = [("nbytes", json.dumps({"capacity": c, "dim": 3}), "none") for c in capacities]
+    (tmp_path / "warm").mkdir()
+    run_children(cases, tmp_path / "warm")
+    reports = run_children(cases, tmp_path)
+    for report, capacity in zip(reports, capacities):
+        assert report["error"] is None, report
+        assert report["nbytes"] == memory.total_bytes(ParticleState.layout(capacity, 3, ti.f64))
+        assert report["nbytes"] <= report["held"] <= 2 * report["nbytes"]
+        grown = report["rss_after"] - report["rss_before"]
+        assert 0.9 * report["nbytes"] <= grown <= 1.1 * report["held"] + KERNEL_ALLOWANCE, report
+    small, large = reports
+    extra = (large["rss_after"] - large["rss_before"]) - (small["rss_after"] - small["rss_before"])
+    held = large["held"] - small["held"]
+    assert 0.9 * held - 4 * MIB <= extra <= 1.1 * held + 4 * MIB, reports
 
 
 # -- in this process ------------------------------------------------------------------------------------
