@@ -69,6 +69,25 @@ def test_no_tracker_numbers_in_what_a_user_reads():
     assert not hits
 
 
+def test_the_walks_name_code_that_exists():
+    """docs/architecture.md's two walks name the code they pass through (``Class.member`` or
+    ``module.member``) and its files (``(name.py)``): each must exist, so a rename cannot leave a
+    walk pointing at nothing."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    walks = text[text.index("## Two walks through the code"):text.index("## The engine, file by file")]
+    sources = {path: path.read_text() for path in (ROOT / "taichi_quantum").rglob("*.py")}
+    named = re.findall(r"`(\w+)\.(\w+)`", walks)
+    assert len(named) >= 15, named
+    for owner, member in named:
+        homes = [source for path, source in sources.items()
+                 if path.name == f"{owner}.py" or re.search(rf"^class {owner}\b", source, re.M)]
+        assert homes, f"{owner} (in {owner}.{member}) is no class or module of the engine"
+        assert any(re.search(rf"^\s*(def|class) {member}\b|^\s*{member}\s*=", home, re.M) for home in homes), \
+            f"{owner}.{member} is not defined"
+    for file in re.findall(r"\((\w+\.py)[;)]", walks):
+        assert any(path.name == file for path in sources), file
+
+
 def test_the_theory_page_covers_every_integrator():
     """Each integrator of the registry has its row in the at-a-glance table."""
     text = (ROOT / "docs" / "theory.md").read_text()
