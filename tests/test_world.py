@@ -172,6 +172,8 @@ def test_the_generators_of_a_closed_world_refuse_parameter_writes(make_world):
     world.add_particles(np.array([[0.0, 0.0], [1.0, 0.0]]))
     spring = world.add(tq.Spring([[0, 1]], stiffness=1.0))
     spring.stiffness = 2.0
+    with pytest.raises(AttributeError, match="pairs"):
+        spring.pairs = [[1, 0]]  # what a registry is made of is read-only
     world.close()
     with pytest.raises(RuntimeError, match="closed"):
         spring.stiffness = 3.0

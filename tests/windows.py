@@ -17,6 +17,13 @@ import pytest
 from helpers import ticks_between
 
 W, H = 400, 300  # window size in pixels
+#: The frames a window's scene runs at most (``--frames``): only a bound on a scene a failed test left
+#: running (every test quits its window), so far more than a test waits for at any frame rate: at
+#: 2,000 frames/s, on a machine far faster than the 2-core VM, 100 s.
+MAX_FRAMES = 200_000
+#: How long a window's first frames may take: start-up and the first kernels' compiles (on a cold
+#: Taichi cache the 3-D scenes took tens of seconds on the 2-core VM).
+START_TIMEOUT = 180
 
 
 class Display:
@@ -71,9 +78,9 @@ class Window:
         if display.delta is not None and "--delta" not in argv:
             argv += ["--delta", repr(display.delta)]
         self.proc = subprocess.Popen([sys.executable, "-m", f"scenes.{scene}", "--size", f"{size[0]}x{size[1]}",
-                                      "--log", str(self.log), "--frames", "20000", "--out", str(tmp_path), *argv],
+                                      "--log", str(self.log), "--frames", str(MAX_FRAMES), "--out", str(tmp_path), *argv],
                                      env=self.env, stdout=open(self.output, "w"), stderr=subprocess.STDOUT)
-        self.wait_rows(3, timeout=120)
+        self.wait_rows(3, timeout=START_TIMEOUT)
         found = self.xdotool("search", "--name", scene.capitalize() if scene != "springs" else "Spring")
         self.id = found.split()[0]
 
@@ -85,7 +92,7 @@ class Window:
         with open(self.log) as fh:
             return list(csv.DictReader(fh))
 
-    def wait_rows(self, n: int, timeout: float = 30) -> list:
+    def wait_rows(self, n: int, timeout: float = 60) -> list:
         deadline = time.time() + timeout
         while time.time() < deadline:
             if self.proc.poll() is not None:

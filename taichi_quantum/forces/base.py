@@ -85,22 +85,12 @@ def same_shape(gen, value, name):
     return _checks.real_array(value, name, getattr(gen, "_" + name).shape)
 
 
-class Parameter:
-    """A generator parameter, declared once on the class.
+class Copied:
+    """A value of the registry a generator was made from, read-only: reading returns a copy of a
+    NumPy array (so callers cannot change a registry behind the world's back); assigning raises."""
 
-    ``gen.name`` returns a copy of the value (NumPy arrays are copied, so callers cannot change a
-    registry behind the world's back); ``gen.name = value`` runs ``check(gen, value, name)`` (which
-    raises ``TypeError``/``ValueError`` before anything changes), then stores it and, once the
-    generator is bound, rewrites its fields: the one array named ``array`` (laid out as its pool
-    says, :meth:`ForceGenerator.write_array`), else ``write(gen)`` (a function of the generator,
-    for a parameter that fills several arrays), else the whole registry (``gen._upload()``).
-    """
-
-    def __init__(self, check: Callable, write: Callable[["ForceGenerator"], None] | None = None, doc: str = "",
-                 *, array: str | None = None):
-        if write is not None and array is not None:
-            raise TypeError("a Parameter takes write or array, not both")
-        self.check, self.write, self.array, self.__doc__ = check, write, array, doc
+    def __init__(self, doc: str):
+        self.__doc__ = doc
 
     def __set_name__(self, owner, name: str) -> None:
         self.name, self.slot = name, "_" + name
@@ -112,21 +102,28 @@ class Parameter:
         return value.copy() if isinstance(value, np.ndarray) else value
 
     def __set__(self, gen, value) -> None:
+        raise AttributeError(f"{type(gen).__name__}.{self.name} cannot be set")
+
+
+class Parameter(Copied):
+    """A generator parameter, declared once on the class.
+
+    ``gen.name`` returns a copy of the value (:class:`Copied`); ``gen.name = value`` runs
+    ``check(gen, value, name)`` (which raises ``TypeError``/``ValueError`` before anything
+    changes), then stores it and, once the
+    generator is bound, rewrites its fields: the one array named ``array`` (laid out as its pool
+    says, :meth:`ForceGenerator.write_array`), else ``write(gen)`` (a function of the generator,
+    for a parameter that fills several arrays), else the whole registry (``gen._upload()``).
+    """
+
+    def __init__(self, check: Callable, write: Callable[["ForceGenerator"], None] | None = None, doc: str = "",
+                 *, array: str | None = None):
+        if write is not None and array is not None:
+            raise TypeError("a Parameter takes write or array, not both")
+        self.check, self.write, self.array, self.__doc__ = check, write, array, doc
+
+    def __set__(self, gen, value) -> None:
         gen._set(self, self.check(gen, value, self.name))
-
-
-class Copied:
-    """A registry array a generator was made from, read-only: reading returns a copy (so callers
-    cannot change a registry behind the world's back)."""
-
-    def __init__(self, doc: str):
-        self.__doc__ = doc
-
-    def __set_name__(self, owner, name: str) -> None:
-        self.slot = "_" + name
-
-    def __get__(self, gen, owner=None):
-        return self if gen is None else getattr(gen, self.slot).copy()
 
 
 class Revisions:
