@@ -30,9 +30,6 @@ from taichi_quantum.integrators.cg_kernels import scratch_layout
 from taichi_quantum.state import ParticleState, padded_length
 
 MIB = 2**20
-#: What loading a grown tree's copy kernels from Taichi's disk cache may add to a child's resident
-#: memory (5 MiB measured on the 2-core VM).
-KERNEL_ALLOWANCE = 8 * MIB
 #: The bounds on a refused call: its time and the process's peak resident memory.
 REFUSAL_SECONDS, PEAK_RSS = 1.0, 200 * MIB
 #: The address space a child may still map once Taichi has started (its RLIMIT_AS is set to its
@@ -248,7 +245,7 @@ def test_nbytes_is_what_the_process_holds(tmp_path):
         assert report["nbytes"] == memory.total_bytes(ParticleState.layout(capacity, 3, ti.f64))
         assert report["nbytes"] <= report["held"] <= 2 * report["nbytes"]
         grown = report["rss_after"] - report["rss_before"]
-        assert 0.9 * report["nbytes"] <= grown <= 1.1 * report["held"] + KERNEL_ALLOWANCE, report
+        assert 0.9 * report["nbytes"] <= grown <= 1.1 * report["held"] + 4 * MIB, report
     small, large = reports
     extra = (large["rss_after"] - large["rss_before"]) - (small["rss_after"] - small["rss_before"])
     held = large["held"] - small["held"]
