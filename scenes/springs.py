@@ -305,7 +305,8 @@ class Springs(Scene):
         solver = self.world.solver
         return {"integrator": self.world.integrator, "stiffness": self.stiffness, "damping": self.world.damping,
                 "cg_iterations": solver.iterations, "cg_residual": float(f"{solver.residual:.3g}"),
-                "z": round(self.z(), 6), "limit": round(self.stability_limit(), 6), "stable": int(self.stable()),
+                "z": self.z(), "step_s": self.step(),  # what the HUD formats, unrounded
+                "limit": round(self.stability_limit(), 6), "stable": int(self.stable()),
                 "dragged": self.dragged, "anchor_x": round(float(anchor[0]), 5), "anchor_y": round(float(anchor[1]), 5),
                 "dragged_x": round(float(xd[0]), 5), "dragged_y": round(float(xd[1]), 5)}
 

@@ -365,7 +365,10 @@ def test_the_all_frame_mode_shows_the_step_and_its_stability(display, tmp_path):
         assert win.quit() == 0
     assert rows, "no frame of the all-frame mode before the divergence"
     for row in rows:
-        step = min(float(row["wall_ms"]) / 1e3, 0.25)
+        # the step the HUD shows, at full precision (wall_ms is rounded to the microsecond, so a step
+        # formatted from it can land on the other side of the HUD's rounding): it is the frame's wall time
+        step = float(row["step_s"])
+        assert step == pytest.approx(min(float(row["wall_ms"]) / 1e3, 0.25), abs=1e-6)
         assert float(row["z"]) == pytest.approx(omega.setdefault(row["stiffness"], float(row["z"]) / step) * step,
                                                 rel=1e-3)
         line = f"z = w_max dt = {float(row['z']):.2f}: {'stable' if row['stable'] == '1' else 'UNSTABLE'}"
