@@ -86,6 +86,7 @@ class App:
     # -- controls ----------------------------------------------------------------------------------
     def toggle_interpolation(self) -> None:
         self.world.delta = None if self.world.delta is not None else self.delta
+        self.recent.restart()  # the other mode's slow motion and dropped ticks are not this one's
 
     def reset(self) -> None:
         self.scene.reset()
@@ -340,7 +341,7 @@ class App:
                 self.recent.simulated(clock, self.world.time, self.world.dropped_time)
                 self.repaint = True
             else:
-                self.recent.pause()  # paused time is neither simulated nor slow motion
+                self.recent.restart()  # paused time is neither simulated nor slow motion
             if self.running and self.recent.ratio is not None:
                 self.sim_ratio = self.recent.ratio
             self.measure_energy(path is not None)

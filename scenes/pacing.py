@@ -64,7 +64,8 @@ class FramePacer:
 class Recent:
     """Figures over the last :data:`RECENT_S` of a clock (wall time in a window, the frames' clock off
     screen): frames/s (the frames drawn), and over the frames that simulated, simulated seconds per
-    clock second and ticks dropped per clock second. A pause starts the simulated figures afresh."""
+    clock second and ticks dropped per clock second. A pause, or a switch between the fixed-delta and
+    the all-frame mode, starts the simulated figures afresh (:meth:`restart`)."""
 
     def __init__(self):
         self._frames = deque()
@@ -83,7 +84,9 @@ class Recent:
         self._marks.append((clock, sim_time, dropped_time))
         self._trim(self._marks, clock)
 
-    def pause(self) -> None:
+    def restart(self) -> None:
+        """Forget the simulated figures: what follows is not measured like what came before (paused
+        time is neither simulated nor slow motion; the all-frame mode drops no ticks)."""
         self._marks.clear()
 
     @property

@@ -375,6 +375,8 @@ def test_the_all_frame_mode_shows_the_step_and_its_stability(display, tmp_path):
         assert line in row["hud_text"] and f"all-frame mode: dt = the frame, {step * 1e3:.1f} ms" in row["hud_text"]
     assert any(row["stable"] == "0" and "UNSTABLE" in row["hud_text"] for row in rows)
     assert all("slowed down" not in row["hud_text"] for row in rows)  # the step is the frame: no slow motion
+    # nothing is dropped in the all-frame mode, from its first frame (the fixed mode's drops are not its own)
+    assert all(float(row["dropped_per_s"]) == 0 and "ticks/s dropped" not in row["hud_text"] for row in rows)
 
 
 @pytest.mark.timing

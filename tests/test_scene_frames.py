@@ -216,7 +216,7 @@ def test_recent_figures_cover_the_last_second():
         r.frame(k / 60)
         r.simulated(k / 60, 1.0 + (k - 120) / 60, 1.0)
     assert r.ratio == pytest.approx(1.0) and r.dropped_per_s == pytest.approx(0.0, abs=1e-12)
-    r.pause()
+    r.restart()
     assert r.ratio is None
 
 
@@ -228,6 +228,8 @@ def test_the_hud_tells_this_frames_figures(tmp_path):
     try:
         a = rec.run()  # 1 ms ticks, at most 12 of the 16.7 a frame: slow motion
         assert a.time_lines()[0].startswith("slow motion") and "ticks/s dropped (cap 12/frame)" in a.time_lines()[1]
+        a.toggle_interpolation()  # i: the all-frame mode drops no ticks, and the fixed mode's drops are not its own
+        assert a.world.delta is None and a.dropped_rate() == 0.0 and not any("dropped" in x for x in a.time_lines())
         a.paused = True
         a.ticks = 0
         lines = a.hud_lines()
