@@ -24,7 +24,6 @@ WIND = textwrap.dedent('''
     from taichi_quantum.forces import per_item, same_shape
 
 
-    @ti.data_oriented
     class Wind(tq.ForceGenerator):
         """F = -k (v - w) on each particle of ids: w the wind's velocity (m/s), k (N s/m) >= 0."""
 
@@ -94,6 +93,26 @@ def test_a_users_generator_gives_its_exact_solution(wind_module, dim, integrator
         exact = wind * (1 - math.exp(-K / M * 2.0))
         order = tq.integrators.REGISTRY[integrator].order
         assert np.allclose(world.velocities(), exact, atol=2.0 * 1e-2 ** order)
+
+
+def test_a_subclass_needs_no_decorator(wind_module):
+    """ForceGenerator makes every subclass ``ti.data_oriented``: a property a subclass overrides is
+    its own, even under a base that its author decorated (Taichi's wrapper on that base alone reads
+    a property through the base's ``__dict__``, so the subclass's would read the base's)."""
+    import taichi as ti
+
+    @ti.data_oriented
+    class Labelled(wind_module.Wind):
+        @property
+        def label(self):
+            return "base"
+
+    class Child(Labelled):
+        @property
+        def label(self):
+            return "child"
+
+    assert Child([0], np.zeros(2)).label == "child" and Labelled([0], np.zeros(2)).label == "base"
 
 
 def test_it_compiles_once_per_structure(wind_module):

@@ -173,7 +173,7 @@ class ForceGenerator:
 
     def __init_subclass__(cls, **kwargs):
         """A class's declared capabilities are checked when it is defined: its pools, its implicit
-        role and the functions that role needs."""
+        role and the functions that role needs. Every subclass is made ``ti.data_oriented``."""
         super().__init_subclass__(**kwargs)
         if cls.implicit_role not in IMPLICIT_ROLES:
             raise TypeError(f"{cls.__name__}.implicit_role must be one of {IMPLICIT_ROLES}, got {cls.implicit_role!r}")
@@ -186,6 +186,7 @@ class ForceGenerator:
         for pool, arrays in cls.POOLS.items():
             if not all(isinstance(a, arena.Array) for a in arrays):
                 raise TypeError(f"{cls.__name__}.POOLS[{pool!r}] must hold arena.Array declarations")
+        ti.data_oriented(cls)  # see Integrator.__init_subclass__: a class need not be decorated itself
 
     #: The registry's arrays by pool, declared once on the class (``arena.Array``s): every instance
     #: owns a run of rows of each pool, of the lengths :meth:`lengths` gives. A pool named

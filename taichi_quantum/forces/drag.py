@@ -8,7 +8,6 @@ from ..arena import Array
 from .base import ForceGenerator, Parameter, per_item
 
 
-@ti.data_oriented
 class Drag(ForceGenerator):
     """Drag ``F = -(k1 |v| + k2 |v|^2) v/|v|`` on each particle of ``ids``.
 

@@ -81,7 +81,6 @@ class CoulombLaw(ForceGenerator):
         return ti.cast(0.5 * math.pi, self._real) - angle if flip else angle
 
 
-@ti.data_oriented
 class Magnetism(CoulombLaw, CoulombTree):
     """Pairwise softened Coulomb force between every two particles of ``ids`` (charges are the
     particles' own). k (N m^2/C^2) >= 0, eps (m^2) >= 0. ``theta = 0``: the exact sum over all
@@ -340,7 +339,6 @@ class Magnetism(CoulombLaw, CoulombTree):
         return u
 
 
-@ti.data_oriented
 class FixedMagnetism(CoulombLaw):
     """Softened Coulomb force between each particle of ``ids`` and one fixed charge ``charge`` at
     ``position`` (both settable at run time; charge 0 switches it off). k >= 0, eps >= 0."""

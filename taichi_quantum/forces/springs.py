@@ -134,7 +134,6 @@ class SpringLaw(ForceGenerator):
         return u
 
 
-@ti.data_oriented
 class Spring(SpringLaw):
     """Particle-particle springs, ``pairs`` of shape (M, 2).
 
@@ -298,7 +297,6 @@ def _same_length_ids(gen, value, name):
     return new
 
 
-@ti.data_oriented
 class FixedSpring(SpringLaw):
     """Springs from particles ``ids`` to fixed points ``anchors`` (one row per id), same law as
     :class:`Spring` with ``d = x - anchor``. stiffness (N/m) and rest_length (m): scalar or one per

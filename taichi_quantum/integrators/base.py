@@ -57,9 +57,17 @@ class StepFailure:
     error: Exception | None = None
 
 
-@ti.data_oriented
 class Integrator:
     """Base of the integrators (see the module docstring)."""
+
+    def __init_subclass__(cls, **kwargs):
+        """Every subclass is made ``ti.data_oriented`` here, not by its own decorator: Taichi's
+        wrapper resolves a property through the ``__dict__`` of the class it was applied to, so an
+        undecorated subclass's own property (``ImplicitEuler.nbytes``) would read its base's. This
+        base is not wrapped itself: it is never instantiated, and each wrapped class in the chain
+        adds a Python call to every attribute read of a tick."""
+        super().__init_subclass__(**kwargs)
+        ti.data_oriented(cls)
 
     name = ""
     order = 0

@@ -6,7 +6,6 @@ import taichi as ti
 from .base import Integrator
 
 
-@ti.data_oriented
 class Euler(Integrator):
     """Explicit (forward) Euler: ``x += h v; v += h a(x, v)``, both from the old state.
 

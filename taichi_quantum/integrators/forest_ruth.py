@@ -12,7 +12,6 @@ KICKS = (THETA, 1 - 2 * THETA, THETA)
 VELOCITY_ITERATIONS = 3
 
 
-@ti.data_oriented
 class ForestRuth(CachedAcceleration):
     """Drift-kick form ``x += theta/2 h v; v += theta h a(x); x += (1-theta)/2 h v;
     v += (1-2 theta) h a(x); x += (1-theta)/2 h v; v += theta h a(x); x += theta/2 h v``: three

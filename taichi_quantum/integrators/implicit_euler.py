@@ -1,16 +1,11 @@
 """Implicit (linearised backward) Euler, springs implicit: the scheme and the solver it owns."""
 import math
 
-import taichi as ti
-
 from .base import Integrator, StepFailure
 from .cg import ImplicitSolver
 from .cg_kernels import scratch_layout, scratch_lengths, scratch_store
 
 
-# data_oriented like every integrator: Taichi's wrapper on the base class would otherwise resolve
-# the properties this class overrides (``nbytes``) to the base class's.
-@ti.data_oriented
 class ImplicitEuler(Integrator):
     """Linearised backward Euler (Baraff-Witkin) with springs implicit, solved matrix-free by CG.
 

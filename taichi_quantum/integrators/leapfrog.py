@@ -6,7 +6,6 @@ import taichi as ti
 from .base import CachedAcceleration
 
 
-@ti.data_oriented
 class Leapfrog(CachedAcceleration):
     """Drift-kick leapfrog whose stored velocity leads the positions by ``lead`` (h/2 after a
     tick): a tick drifts ``x += h v`` and kicks a full ``v += h A(x, v - h/2 a_old... )`` at the new

@@ -6,7 +6,6 @@ import taichi as ti
 from .base import Integrator
 
 
-@ti.data_oriented
 class Midpoint(Integrator):
     """RK2 midpoint: evaluate at ``(x + h/2 v, v + h/2 a)`` and take the full step with that slope.
 

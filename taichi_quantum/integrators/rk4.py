@@ -6,7 +6,6 @@ import taichi as ti
 from .base import Integrator
 
 
-@ti.data_oriented
 class RK4(Integrator):
     """The course's RK4: accelerations at stage 0, Euler by h/2, h/2, h from the base state to
     stages 1-3, then the weighted combination ``(k0 + 2 k1 + 2 k2 + k3) / 6``.

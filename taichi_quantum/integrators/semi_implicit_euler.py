@@ -6,7 +6,6 @@ import taichi as ti
 from .base import Integrator
 
 
-@ti.data_oriented
 class SemiImplicitEuler(Integrator):
     """Symplectic Euler: ``v += h a(x, v)`` first, then the new velocity moves the particle
     (a kick then a drift): |lambda| = 1 up to z = 2."""

@@ -4,7 +4,6 @@ import taichi as ti
 from .base import CachedAcceleration
 
 
-@ti.data_oriented
 class VelocityVerlet(CachedAcceleration):
     """Kick-drift-kick: ``v += h/2 a; x += h v; a = A(x, v + h/2 a_old); v += h/2 a``. The
     acceleration is reused by the next tick; velocity-dependent forces (drag) see the half-step
