@@ -163,19 +163,22 @@ def overhead_targets(results) -> list:
 
 def overhead_table(results, parts: dict) -> str:
     """The before/after section of the overhead workload ("" when it did not run)."""
-    launch = find(results, "overhead", "launch")
+    launch, serial = find(results, "overhead", "launch"), find(results, "overhead", "launch-serialized")
     pairs = overhead_pairs(results)
-    if not launch or not pairs:
+    if not launch or not serial or not pairs:
         return ""
-    lines = ["| world | integrator | unit | bare launch next to it (µs) | before: tick() calls | "
-             "after: run()/simulate() | after / before | target | met |", "|---|---|---|---:|---:|---:|---:|---:|---|"]
+    lines = ["| world | integrator | unit | bare launch next to it (µs) | serialized launch next to it (µs) | "
+             "before: tick() calls | after: run()/simulate() | after / before | target | met |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---|"]
     for before, after in pairs:
         ok = after.extra["vs_launch"] <= after.extra["target"]
         lines.append(f"| {after.size} | {after.integrator} | {after.unit} | {fmt(after.extra['launch_us'])} | "
-                     f"{fmt(before.value)} "
-                     f"({before.extra['vs_launch']:.2f}x) | {fmt(after.value)} ({after.extra['vs_launch']:.3f}x) | "
+                     f"{fmt(after.extra['serial_launch_us'])} | {fmt(before.value)} "
+                     f"({before.extra['vs_launch']:.2f}x; {before.extra['vs_serial_launch']:.2f}x serialized) | "
+                     f"{fmt(after.value)} ({after.extra['vs_launch']:.3f}x) | "
                      f"{after.value / before.value:.3f} | <= {after.extra['target']:g}x | {'yes' if ok else '**no**'} |")
-    return "\n" + parts["overhead"].format(launch=launch.value, ticks=OVERHEAD_TICKS) + "\n\n" + "\n".join(lines) + "\n"
+    text = parts["overhead"].format(launch=launch.value, serial=serial.value, ticks=OVERHEAD_TICKS)
+    return "\n" + text + "\n\n" + "\n".join(lines) + "\n"
 
 
 def fmt(value: float) -> str:
@@ -203,7 +206,7 @@ def notes(r) -> str:
     if "process_s" in r.extra:
         out.append(f"whole process {r.extra['process_s']:.2f} s, renderer {r.extra['renderer']}")
     if "vs_launch" in r.extra:
-        out.append(f"{r.extra['vs_launch']:.3f}x a bare launch")
+        out.append(f"{r.extra['vs_launch']:.3f}x a bare launch, {r.extra['vs_serial_launch']:.3f}x a serialized one")
     if "physics_us" in r.extra:
         out.append(f"physics alone (checks off, 100 frames in one run()): {r.extra['physics_us']:.0f} µs/frame")
     if "gbs_moved" in r.extra:

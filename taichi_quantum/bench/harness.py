@@ -136,7 +136,11 @@ def bench_triad(timer: Timer, n: int) -> Result:
 @ti.data_oriented
 class BareLaunch:
     """The smallest kernel worth the name: one scalar argument, a 16-element loop writing a field.
-    Its launch time is the unit of the ``overhead`` workload."""
+    Its launch time is the unit of the ``overhead`` workload. ``launch_serial`` is the same kernel
+    with its loop serialized: no hand-off to Taichi's thread pool, which is how a serial world's
+    tick kernel runs. The hand-off waits for a pool thread to wake, which on a virtual machine
+    costs tens of µs when its CPUs idle and far less when they are busy, so ``launch`` is the
+    machine's parallel-launch cost and ``launch_serial`` the launch alone."""
 
     def __init__(self):
         fb = ti.FieldsBuilder()
@@ -146,6 +150,12 @@ class BareLaunch:
 
     @ti.kernel
     def launch(self, s: ti.f32):
+        for i in range(16):
+            self.out[i] = s * i
+
+    @ti.kernel
+    def launch_serial(self, s: ti.f32):
+        ti.loop_config(serialize=True)
         for i in range(16):
             self.out[i] = s * i
 

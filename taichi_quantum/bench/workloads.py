@@ -157,19 +157,21 @@ def _before_after(name, integrator, size, world, launch, timer, ticks_per, after
     """The "before" row (``before()``: tick() calls, ``ticks_per[0]`` ticks or frames per call of it)
     and the "after" row (``after()``: one run()/simulate() call, ``ticks_per[1]``), per tick or
     frame, from the same start state (reset untimed before every repeat). ``launch()`` times the bare
-    launch just before, so each ratio compares numbers taken under the same load."""
+    launches (parallel, serialized) just before, so each ratio compares numbers taken under the same
+    load."""
     x0, v0 = world.positions(), world.velocities()
     compile_s = compile_world(world)
 
     def reset():
         world.respawn(np.arange(world.count), x0, v0)
-    launch_us = launch()
+    launch_us, serial_us = launch()
     rows = []
     for kind, fn, per in (("before", before, ticks_per[0]), ("after", after, ticks_per[1])):
         times = timer(fn, setup=reset) / per
         r = Result("overhead", "tick()" if kind == "before" else name, integrator, size, unit,
                    *summary(times, 1e6), timer.repeats, compile_s if kind == "before" else None)
-        r.extra.update(kind=kind, vs_launch=r.value / launch_us, launch_us=launch_us, target=target)
+        r.extra.update(kind=kind, vs_launch=r.value / launch_us, launch_us=launch_us, target=target,
+                       vs_serial_launch=r.value / serial_us, serial_launch_us=serial_us)
         rows.append(r)
     return rows
 
@@ -178,15 +180,20 @@ def bench_overhead(timer: Timer) -> list:
     """The launch-overhead workload: a bare kernel launch, then per tick (per frame for the springs scene)
     the cost of tick() calls ("before") and of one run()/simulate() ("after"), as ratios to it. The
     launch is timed again before each world (the machine's load drifts); its row gives the median of
-    all those timings and each row's ratio uses the one taken next to it."""
+    all those timings and each row's ratio uses the one taken next to it. The serialized launch
+    (``BareLaunch.launch_serial``, the serial worlds' kind) is timed beside it, in a row of its own."""
     bare = BareLaunch()
-    bare.launch(1.0)
-    launch_times = []
+    kernels = {"launch": bare.launch, "launch-serialized": bare.launch_serial}
+    launch_times = {impl: [] for impl in kernels}
 
     def launch():
-        times = timer(lambda: [bare.launch(1.0) for _ in range(OVERHEAD_LAUNCHES)]) / OVERHEAD_LAUNCHES
-        launch_times.extend(times)
-        return float(np.median(times)) * 1e6
+        medians = []
+        for impl, kernel in kernels.items():
+            kernel(1.0)
+            times = timer(lambda: [kernel(1.0) for _ in range(OVERHEAD_LAUNCHES)]) / OVERHEAD_LAUNCHES
+            launch_times[impl].extend(times)
+            medians.append(float(np.median(times)) * 1e6)
+        return tuple(medians)
     out = []
     loop = (OVERHEAD_TICK_LOOP, OVERHEAD_TICKS)
     with every_generator_world(SMALL_PARTICLES, "rk4") as world:
@@ -217,9 +224,10 @@ def bench_overhead(timer: Timer) -> list:
         rows[1].extra.update(physics_us=float(physics.min()) / 100 * 1e6, ticks_per_frame=ticks)
         out += rows
     bare.close()
-    launch_row = Result("overhead", "launch", "-", "1 scalar, 16-element loop", "µs/launch",
-                        *summary(np.array(launch_times), 1e6), len(launch_times), extra={"kind": "launch"})
-    return [launch_row] + out
+    sizes = {"launch": "1 scalar, 16-element loop", "launch-serialized": "1 scalar, 16-element serialized loop"}
+    launch_rows = [Result("overhead", impl, "-", sizes[impl], "µs/launch", *summary(np.array(times), 1e6), len(times),
+                          extra={"kind": "launch"}) for impl, times in launch_times.items()]
+    return launch_rows + out
 
 
 # -- kernel profile ----------------------------------------------------------------------------------
