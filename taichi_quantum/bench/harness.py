@@ -272,13 +272,31 @@ def load_average() -> tuple:
     return os.getloadavg() if hasattr(os, "getloadavg") else (math.nan,) * 3
 
 
-def machine(load_start: tuple) -> str:
-    cpu = "unknown CPU"
+def cpu_name(cpuinfo: str = "/proc/cpuinfo") -> str:
+    """The first CPU of ``cpuinfo``: its model name, family and model, and its widest vector
+    instructions. A virtual machine can give different hosts one name ("AMD EPYC" for Zen 1 and for
+    Zen 5), and the timings differ between them by up to 3x, so a run says which it had."""
+    info = {}
     with contextlib.suppress(OSError):
-        with open("/proc/cpuinfo") as fh:
-            cpu = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), cpu)
+        with open(cpuinfo) as fh:
+            for line in fh:
+                if not line.strip():
+                    break
+                key, _, value = line.partition(":")
+                info.setdefault(key.strip(), value.strip())
+    flags = set(info.get("flags", "").split())
+    vector = next((name for flag, name in (("avx512f", "AVX-512"), ("avx2", "AVX2"), ("sse4_2", "SSE4.2"))
+                   if flag in flags), None)
+    details = [platform.machine()]
+    if "cpu family" in info and "model" in info:
+        details.append(f"family {info['cpu family']} model {info['model']}")
+    details += [vector] if vector else []
+    return f"{info.get('model name', 'unknown CPU')} ({', '.join(details)})"
+
+
+def machine(load_start: tuple) -> str:
     end = load_average()
-    return (f"{cpu} ({platform.machine()}), {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+    return (f"{cpu_name()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
             f"Taichi {'.'.join(map(str, ti.__version__))}, NumPy {np.__version__}; load average (1/5/15 min) "
             f"{load_start[0]:.2f} / {load_start[1]:.2f} / {load_start[2]:.2f} at the start, "
             f"{end[0]:.2f} / {end[1]:.2f} / {end[2]:.2f} at the end")
