@@ -9,11 +9,11 @@ made under. A parameter write changes its generator's fields and counts itself i
 """
 from __future__ import annotations
 
-from . import arena
 from typing import Callable
 
 import numpy as np
 
+from . import arena
 from .forces import Binding, ForceGenerator, Revisions
 from .integrators import Integrator, Stages
 from .state import ParticleState

@@ -61,6 +61,7 @@ def tick_with_reference(world, ticks: int, dt: float = 2e-3) -> None:
     for key in ("kinetic", "potential", "total"):
         assert e[key] == pytest.approx(e_ref[key], rel=1e-12, abs=1e-12), key
 
+
 # -- a window's stats rows (scenes' --log), read independently of the frame rate ----------------------
 # A row is written at the end of its frame: ``ticks`` are that frame's ticks, ``cpu_ms`` and ``wall_ms``
 # the time since the previous frame reached the same point (so mostly the previous frame's work).

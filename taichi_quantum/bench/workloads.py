@@ -183,13 +183,13 @@ def bench_overhead(timer: Timer) -> list:
     all those timings and each row's ratio uses the one taken next to it. The serialized launch
     (``BareLaunch.launch_serial``, the serial worlds' kind) is timed beside it, in a row of its own."""
     bare = BareLaunch()
-    kernels = {"launch": bare.launch, "launch-serialized": bare.launch_serial}
+    kernels = {"launch": (bare.launch, "1 scalar, 16-element loop"),
+               "launch-serialized": (bare.launch_serial, "1 scalar, 16-element serialized loop")}
     launch_times = {impl: [] for impl in kernels}
 
-    def launch():
+    def launch():  # the timer's warm-up call compiles each kernel
         medians = []
-        for impl, kernel in kernels.items():
-            kernel(1.0)
+        for impl, (kernel, _) in kernels.items():
             times = timer(lambda: [kernel(1.0) for _ in range(OVERHEAD_LAUNCHES)]) / OVERHEAD_LAUNCHES
             launch_times[impl].extend(times)
             medians.append(float(np.median(times)) * 1e6)
@@ -224,9 +224,8 @@ def bench_overhead(timer: Timer) -> list:
         rows[1].extra.update(physics_us=float(physics.min()) / 100 * 1e6, ticks_per_frame=ticks)
         out += rows
     bare.close()
-    sizes = {"launch": "1 scalar, 16-element loop", "launch-serialized": "1 scalar, 16-element serialized loop"}
-    launch_rows = [Result("overhead", impl, "-", sizes[impl], "µs/launch", *summary(np.array(times), 1e6), len(times),
-                          extra={"kind": "launch"}) for impl, times in launch_times.items()]
+    launch_rows = [Result("overhead", impl, "-", kernels[impl][1], "µs/launch", *summary(np.array(times), 1e6),
+                          len(times), extra={"kind": "launch"}) for impl, times in launch_times.items()]
     return launch_rows + out
 
 

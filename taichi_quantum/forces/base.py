@@ -110,10 +110,10 @@ class Parameter(Copied):
 
     ``gen.name`` returns a copy of the value (:class:`Copied`); ``gen.name = value`` runs
     ``check(gen, value, name)`` (which raises ``TypeError``/``ValueError`` before anything
-    changes), then stores it and, once the
-    generator is bound, rewrites its fields: the one array named ``array`` (laid out as its pool
-    says, :meth:`ForceGenerator.write_array`), else ``write(gen)`` (a function of the generator,
-    for a parameter that fills several arrays), else the whole registry (``gen._upload()``).
+    changes), then stores it and, once the generator is bound, rewrites its fields: the one array
+    named ``array`` (laid out as its pool says, :meth:`ForceGenerator.write_array`), else
+    ``write(gen)`` (a function of the generator, for a parameter that fills several arrays), else
+    the whole registry (``gen._upload()``).
     """
 
     def __init__(self, check: Callable, write: Callable[["ForceGenerator"], None] | None = None, doc: str = "",

@@ -35,7 +35,6 @@ class Drag(ForceGenerator):
     def lengths(self, slots):
         return {"particles": slots}
 
-
     def max_damping_rate(self, inv_mass: np.ndarray) -> float:
         return float((self._k1 * inv_mass[self._ids]).max()) if self.size else 0.0
 
