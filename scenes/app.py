@@ -70,6 +70,7 @@ class App:
         self.sim_dt = OFFSCREEN_FRAME_DT  # the simulated time the current frame advanced (s)
         self.sim_ratio = 1.0  # simulated seconds per clock second over the last second (HUD, stats)
         self.recent = Recent()
+        self._all_frame = self.world.delta is None  # the mode the recent figures were measured in
         self.pacer = FramePacer(self.cap)
         self.meter = scene.energy_meter()
         self._clock = 0.0  # off screen the frames' clock (OFFSCREEN_FRAME_DT each), in a window unused
@@ -86,7 +87,6 @@ class App:
     # -- controls ----------------------------------------------------------------------------------
     def toggle_interpolation(self) -> None:
         self.world.delta = None if self.world.delta is not None else self.delta
-        self.recent.restart()  # the other mode's slow motion and dropped ticks are not this one's
 
     def reset(self) -> None:
         self.scene.reset()
@@ -335,6 +335,9 @@ class App:
                 if not a.offscreen:
                     # the wall-time bound, less the energy measurement this frame is expected to take
                     self.world.max_ticks_per_frame = self.pacer.allowed(self.meter.expected_s())
+                if (self.world.delta is None) != self._all_frame:  # i, or a scene's restore (springs' u)
+                    self._all_frame = not self._all_frame
+                    self.recent.restart()  # the other mode's slow motion and dropped ticks are not this one's
                 before = self.world.time
                 sim_s = self.simulate(frame_dt)
                 self.sim_dt = self.world.time - before if self.world.time > before else frame_dt

@@ -229,7 +229,10 @@ def test_the_hud_tells_this_frames_figures(tmp_path):
         a = rec.run()  # 1 ms ticks, at most 12 of the 16.7 a frame: slow motion
         assert a.time_lines()[0].startswith("slow motion") and "ticks/s dropped (cap 12/frame)" in a.time_lines()[1]
         a.toggle_interpolation()  # i: the all-frame mode drops no ticks, and the fixed mode's drops are not its own
-        assert a.world.delta is None and a.dropped_rate() == 0.0 and not any("dropped" in x for x in a.time_lines())
+        a.args.frames = a.frame + 3
+        assert a.run() == 0 and a.world.delta is None
+        assert a.dropped_rate() == 0.0 and a.time_lines()[0].startswith("real time")
+        assert not any("dropped" in x for x in a.time_lines())
         a.paused = True
         a.ticks = 0
         lines = a.hud_lines()
